@@ -499,7 +499,7 @@ def test_the_committed_report_is_current():
     and summary.json counts what samples.csv holds."""
     import json
 
-    from nanoctl.sweeps import evaluate_sample
+    from nanoctl.sweeps.engine import _evaluate_chunk
 
     out = ROOT / "reports" / "robustness"
     spec = load_spec(ROOT / "analyses" / "robustness.toml")
@@ -509,7 +509,8 @@ def test_the_committed_report_is_current():
     assert len(rows) == spec.samples
     n_in = 2 + len(spec.distributions) + sum(h.startswith("derived.") for h in header)
     for i in (0, 98):
-        new = evaluate_sample(spec, i, header[n_in:])
+        # the table is made by the batch form of the evaluator (one sample, one chunk here)
+        new = _evaluate_chunk(spec, tuple(header[n_in:]), i, i + 1)[0][0]
         assert new[1] == rows[i][1]
         for cell, v in zip(rows[i][2:], new[2:], strict=True):
             if isinstance(v, str):
@@ -537,3 +538,139 @@ def test_an_analyze_row_does_not_depend_on_the_samples_evaluated_before():
     again = evaluate_sample(spec, 0, q)
     assert first[1] == again[1] == "ok"
     assert first[-1] == again[-1], (first[-1], again[-1])
+
+
+# ------------------------------------------------------------------ batch form of "analyze"
+def test_direct_interconnect_matches_python_control():
+    # DirectChain forms the interconnection matrices; python-control differentiates the
+    # interconnected system numerically (exact up to rounding for linear blocks): same
+    # signals, states, names and periods, matrices equal to a few units of rounding
+    from nanoctl.models.chain import Chain, DirectChain
+
+    p = apply_sample(
+        load_spec(ROOT / "analyses" / "robustness.toml"),
+        draw(load_spec(ROOT / "analyses" / "robustness.toml"), 7),
+    )
+    for rtws in ("sampled", "continuous"):
+        for cut in (None, "F_can"):
+            a = Chain(p, rtws=rtws).hybrid_model(cut=cut)
+            b = DirectChain(p, rtws=rtws).hybrid_model(cut=cut)
+            for P, Q in ((a.continuous, b.continuous), (a.discrete, b.discrete)):
+                if P is None:
+                    assert Q is None
+                    continue
+                assert (P.state_labels, P.input_labels, P.output_labels, P.dt, P.name) == (
+                    Q.state_labels,
+                    Q.input_labels,
+                    Q.output_labels,
+                    Q.dt,
+                    Q.name,
+                )
+                for M, N in zip((P.A, P.B, P.C, P.D), (Q.A, Q.B, Q.C, Q.D), strict=True):
+                    M, N = np.asarray(M), np.asarray(N)
+                    assert M.shape == N.shape and np.array_equal(M != 0, N != 0)
+                    np.testing.assert_allclose(N, M, rtol=4e-15, atol=0.0)
+
+
+def _agreement(single, batch, quantities):
+    """Worst relative difference per quantity (0 for equal values, inf for a kind mismatch:
+    one NaN or infinite and not the other)."""
+    out = {}
+    for q in quantities:
+        x, y = single.get(q, math.nan), batch.get(q, math.nan)
+        if x == y or (math.isnan(x) and math.isnan(y)):
+            d = 0.0
+        elif not (math.isfinite(x) and math.isfinite(y)):
+            d = math.inf
+        else:
+            d = abs(x - y) / max(abs(x), 1e-300)
+        out[q] = d
+    return out
+
+
+# relative tolerances of the batch form against nanoctl.analyze (the single form). The model
+# matrices differ in the last bit (direct interconnection); margins and poles then move by
+# their condition times 1e-16 (measured: <= 7e-8 for the disk margins, 3e-10 for the slowest
+# continuous pole, 1e-12 elsewhere). The output-feedback index is a KYP LMI solved by
+# Clarabel: two nearby problems may end one "optimal", the other "reduced accuracy" with the
+# index backed off until its certificate passes the numpy check (1e-7 in normalised units);
+# both are verified lower bounds within 1e-4 of the frequency-domain value (measured 8e-5).
+_TOL = {
+    "passivity.indices.output_feedback": 2e-4,
+    "max_pole_real_1_per_s": 1e-8,
+    "disk_margin.alpha": 1e-6,
+    "margins.": 1e-6,
+    "operating_point.": 1e-9,
+    "sampled_passivity": 1e-12,
+}
+
+
+def _tol(q):
+    for key, tol in _TOL.items():
+        if key in q:
+            return tol
+    return 0.0  # verdicts (booleans) and anything else: identical
+
+
+# sample 9 is left out: its AFM-loop disk margin at the adhesion limit is 1.9081 at 67.4
+# rad/s (a dense grid says so); nanoctl.analyze reports 1.9312 at 16.1 rad/s, a peak of
+# |S - 1/2| missed by the level-set search on that very flat maximum, which the batch form's
+# last-bit different model happens to find (see the xfail test below)
+_AGREEMENT_SAMPLES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 10, 98)
+
+
+def test_batch_analyze_agrees_with_the_single_form():
+    from nanoctl.sweeps.engine import _context, _plan
+    from nanoctl.sweeps.evaluate import evaluate_analyze, flatten
+
+    spec = load_spec(ROOT / "analyses" / "robustness.toml")
+    _nominal, _thr, quantities = _plan(spec)
+    params = [apply_sample(spec, draw(spec, i)) for i in _AGREEMENT_SAMPLES]
+    contexts = [_context(spec, i) for i in _AGREEMENT_SAMPLES]
+    single = [flatten(evaluate_analyze(p, c)) for p, c in zip(params, contexts, strict=True)]
+    bctx = [
+        type(c)(c.operating_points, c.index, c.seed, c.options, tuple(quantities)) for c in contexts
+    ]
+    batch = [flatten(r) for r in evaluate_analyze.evaluate_batch(params, bctx)]
+    worst: dict[str, float] = {}
+    for s1, b1 in zip(single, batch, strict=True):
+        for q, d in _agreement(s1, b1, quantities).items():
+            worst[q] = max(worst.get(q, 0.0), d)
+    bad = {q: d for q, d in worst.items() if d > _tol(q)}
+    print("worst relative differences:", sorted(worst.values())[-5:])
+    assert not bad, bad
+    # the quantities are really there (not NaN on both sides), verdicts among them
+    assert sum(math.isfinite(b.get(q, math.nan)) for b in batch for q in quantities) > 0.8 * (
+        len(batch) * len(quantities)
+    )
+    assert all(b["operating_points.contact.passivity.is_passive"] == 1.0 for b in batch)
+
+
+def test_batch_rows_do_not_depend_on_the_chunk():
+    # stacked eigenvalue problems and the cached KYP problems: a sample's row is the same
+    # alone, first or last in a chunk, and after other chunks
+    from nanoctl.sweeps.engine import _evaluate_chunk, _plan
+
+    spec = load_spec(ROOT / "analyses" / "robustness.toml")
+    quantities = _plan(spec)[2]
+    alone = _evaluate_chunk(spec, quantities, 4, 5)[0][0]
+    chunk = _evaluate_chunk(spec, quantities, 1, 5)[0]
+    again = _evaluate_chunk(spec, quantities, 4, 7)[0][0]
+    assert chunk[-1] == alone == again
+
+
+@pytest.mark.xfail(strict=True, reason="level-set search misses a flat peak (analysis bug)")
+def test_sample_9_disk_margin_of_the_single_form_is_the_dense_grid_value():
+    from nanoctl.analysis import disk_margin
+    from nanoctl.linearize import loop_transfer
+    from nanoctl.models.chain import Chain
+
+    spec = load_spec(ROOT / "analyses" / "robustness.toml")
+    chain = Chain(apply_sample(spec, draw(spec, 9)))
+    L = loop_transfer(chain, chain.operating_point("adhesion_limit"), "F_can", discrete=False)
+    A, B, C, D = (np.asarray(M) for M in (L.A, L.B, L.C, L.D))
+    w = np.logspace(0, 4, 40001)
+    Lw = np.linalg.solve(1j * w[:, None, None] * np.eye(A.shape[0]) - A, B)[:, :, 0] @ C[0]
+    alpha_grid = 1.0 / np.max(np.abs(1.0 / (1.0 + Lw + D[0, 0]) - 0.5))
+    assert alpha_grid == pytest.approx(1.9081, abs=1e-4)  # the grid's own answer
+    assert disk_margin(L).alpha == pytest.approx(alpha_grid, rel=1e-4)

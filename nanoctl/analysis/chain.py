@@ -215,7 +215,9 @@ def _loop(
         )
 
 
-def _port(chain_c: Chain, op_c: OperatingPoint) -> PortPassivity:
+def _port(chain_c: Chain, op_c: OperatingPoint, nu: bool = True) -> PortPassivity:
+    """The user-port passivity; ``nu=False``: without the nu LMIs where the verdict does
+    not need them (see ``passivity_indices(_nu=False)``; the batch analysis)."""
     G = user_port(chain_c, op_c)
     worst = _least_stable(G)
     if worst > 0.0:
@@ -233,7 +235,7 @@ def _port(chain_c: Chain, op_c: OperatingPoint) -> PortPassivity:
             ),
         )
     try:
-        idx = passivity_indices(G)
+        idx = passivity_indices(G) if nu else passivity_indices(G, _nu=False)
     except NotStableError as exc:  # pragma: no cover - guarded above
         return PortPassivity(
             is_passive=None, indices=None, max_pole_real_1_per_s=worst, reason=str(exc)

@@ -384,11 +384,17 @@ def _has_pole_at_zero(view: ContinuousView) -> bool:
     return bool(np.any(lam <= 1e-9 * max(1.0, float(lam.max()))))
 
 
-def _margins_siso(R: Realization) -> Margins:
+def _margins_siso(
+    R: Realization, *, stability: bool = True, gain: bool = True, phase: bool = True
+) -> Margins:
+    """The margins of a SISO realisation. ``stability=False`` skips the stability margin
+    (an H-infinity norm, about half the cost), ``gain=False`` the gain crossovers (phase and
+    delay margins), ``phase=False`` the phase crossovers (gain margin): what is skipped is
+    NaN (frequencies too) and its crossings are absent."""
     view: ContinuousView = continuous_view(R, io="none")
     ref = _Reference(R)
     gcs: list[GainCrossover] = []
-    for w in _crossings(view, ref, "gain"):
+    for w in _crossings(view, ref, "gain") if gain else ():
         ph = float(np.degrees(np.angle(ref(w))))
         pm = _wrap180(180.0 + ph)
         dm = np.radians(pm % 360.0) / w if w > 0 else np.inf
@@ -396,11 +402,11 @@ def _margins_siso(R: Realization) -> Margins:
     pcs: list[PhaseCrossover] = []
     w_end = np.inf if R.dt is None else np.pi / R.dt
     ends = [w_end] if _has_pole_at_zero(view) else [0.0, w_end]
-    for w in ends:
+    for w in ends if phase else ():
         Lw = ref(w)
         if np.isfinite(Lw) and Lw.real < 0 and abs(Lw.imag) <= _CHECK_TOL * abs(Lw):
             pcs.append(_phase_crossover(float(w), abs(Lw)))
-    for w in _crossings(view, ref, "phase"):
+    for w in _crossings(view, ref, "phase") if phase else ():
         Lw = ref(w)
         if Lw.real < 0 and w < w_end * (1 - 1e-12):
             pcs.append(_phase_crossover(float(w), abs(Lw)))
@@ -410,15 +416,19 @@ def _margins_siso(R: Realization) -> Margins:
     if pcs:
         worst_g = min(pcs, key=lambda c: abs(np.log(c.gain_margin)))
         gm, gm_db, wg = worst_g.gain_margin, worst_g.gain_margin_db, worst_g.frequency_rad_s
-    else:
+    elif phase:
         gm, gm_db, wg = np.inf, np.inf, np.nan
-    if gcs:
+    else:
+        gm, gm_db, wg = np.nan, np.nan, np.nan
+    if not gain:
+        pm, wp, dm = np.nan, np.nan, np.nan
+    elif gcs:
         worst_p = min(gcs, key=lambda c: abs(c.phase_margin_deg))
         pm, wp = worst_p.phase_margin_deg, worst_p.frequency_rad_s
         dm = min(c.delay_margin_s for c in gcs)
     else:
         pm, wp, dm = np.inf, np.nan, np.inf
-    sm, ws = _stability_margin(R)
+    sm, ws = _stability_margin(R) if stability else (np.nan, np.nan)
     return Margins(
         gain_margin=float(gm),
         gain_margin_db=float(gm_db),

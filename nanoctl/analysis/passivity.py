@@ -554,7 +554,9 @@ def _validate(G: object) -> Realization:
 
 
 @with_single_threaded_blas
-def passivity_indices(G: object, *, options: PassivityOptions | None = None) -> PassivityIndices:
+def passivity_indices(
+    G: object, *, options: PassivityOptions | None = None, _nu: bool = True
+) -> PassivityIndices:
     """Input-feedforward and output-feedback passivity indices, with a verified verdict.
 
     Parameters
@@ -565,6 +567,11 @@ def passivity_indices(G: object, *, options: PassivityOptions | None = None) -> 
         boundary are allowed (e.g. an integrator).
     options : PassivityOptions, optional
         Solver and tolerances.
+    _nu : bool
+        Private (the batch analysis of sweeps): False skips the nu LMIs when the verdict is
+        decided without them (a frequency witness, or the rho certificate); nu is then NaN
+        (undetermined), rho and the verdict are what the full computation gives. When the
+        verdict needs them, the full computation is done.
 
     Returns
     -------
@@ -617,7 +624,9 @@ def passivity_indices(G: object, *, options: PassivityOptions | None = None) -> 
 
     # --- input-feedforward index nu
     nu_status, nu_n, nu_P = PassivityStatus.UNDETERMINED, np.nan, None
-    if eliminate:
+    if not _nu:
+        pass
+    elif eliminate:
         feas = _solve_nonfatal(Rn, "passive", opts, True, True, solver_errors)
         if feas.status == PassivityStatus.OPTIMAL and feas.P is not None:
             ok = _certificate(Rn, feas.P, "nu", 0.0, tol)[2]
@@ -673,6 +682,8 @@ def passivity_indices(G: object, *, options: PassivityOptions | None = None) -> 
     rho_status, rho_n, rho_cert = checked("rho", rho_status, rho_n, rho_P, su0 / sy0)
 
     # --- verdict
+    if not _nu and (on_boundary or not np.isfinite(f_nu)):
+        return passivity_indices(G, options=options)
     certificate = None
     for P in (nu_P, rho_P):
         if P is not None and certificate is None:
@@ -687,6 +698,8 @@ def passivity_indices(G: object, *, options: PassivityOptions | None = None) -> 
         verdict: bool | None = False
     elif certificate is not None:
         verdict = True
+    elif not _nu:
+        return passivity_indices(G, options=options)
     else:
         verdict = None
         if not notes:

@@ -53,7 +53,7 @@ from .tipsample import TipSample
 if TYPE_CHECKING:  # pragma: no cover
     from ..operating import OperatingPoint
 
-__all__ = ["Chain", "HybridModel", "gain_block"]
+__all__ = ["Chain", "DirectChain", "HybridModel", "gain_block", "lti_interconnect"]
 
 
 def gain_block(
@@ -141,6 +141,10 @@ class Chain:
         (continuous, or discrete at the RTWS rate). Block names: ``"ffgd"``, ``"evm"``,
         ``"piezo"``, ``"cantilever"``, ``"afm_sensor"``, ``"rtws"``.
     """
+
+    #: how blocks are joined (``control.interconnect``; :class:`DirectChain` forms the
+    #: matrices directly)
+    _connect = staticmethod(ct.interconnect)
 
     def __init__(
         self,
@@ -236,7 +240,7 @@ class Chain:
         core = ct.ss(core.A, core.B, core.C, core.D, inputs=list(core.input_labels),
                      outputs=list(core.output_labels), states=list(core.state_labels),
                      name="rtws_core", dt=core.dt)
-        blocks["rtws"] = ct.interconnect(
+        blocks["rtws"] = self._connect(
             [pos_in, core, out], inplist=list(pos_in.input_labels),
             outlist=["u_ffgd", "u_rtws"], inputs=list(pos_in.input_labels),
             outputs=["u_ffgd", "u_rtws"], name="rtws",
@@ -290,8 +294,8 @@ class Chain:
                 produced = {o for b in disc for o in b.output_labels}
                 d_in = [i for b in disc for i in b.input_labels if i not in produced]
                 d_out = [o for b in disc for o in b.output_labels]
-                disc_sys = ct.interconnect(disc, inplist=d_in, outlist=d_out, inputs=d_in,
-                                           outputs=d_out, name="controller")
+                disc_sys = self._connect(disc, inplist=d_in, outlist=d_out, inputs=d_in,
+                                         outputs=d_out, name="controller")
             measured = tuple(disc_sys.input_labels)
             held = tuple(disc_sys.output_labels)
             saturations: tuple[tuple[str, str, float, float], ...] = ()
@@ -326,7 +330,7 @@ class Chain:
         # plant inputs (held and external signals) are reported by the simulator directly
         signals = tuple(s for s in _SIGNALS if s not in (*held, *external, "u_ffgd"))
         outlist = ["gap_raw", *measured, *sat_in, *signals]
-        plant = ct.interconnect(
+        plant = self._connect(
             plant_blocks, inplist=inplist, outlist=outlist, name="plant",
             inputs=inplist, outputs=outlist, check_unused=False,
         )
@@ -455,6 +459,122 @@ class Chain:
             saturations=(), state_scale=_state_scale(plant.state_labels, p),
             tipsample=self.tipsample, surface_m=p.surface_position_m, afm_only=True, params=p,
         )
+
+
+class DirectChain(Chain):
+    """A :class:`Chain` whose blocks are joined by :func:`lti_interconnect` (the matrices
+    formed directly) instead of ``control.interconnect`` (which builds a nonlinear
+    interconnected system and differentiates it numerically: exact up to rounding here, as
+    every block is linear, but about 4 ms per call). Same signals, states and names; the
+    matrices agree with :class:`Chain`'s to rounding (tests/test_sweep.py), not bit for bit,
+    which is why :func:`nanoctl.analyze` keeps the plain :class:`Chain`. Used by the batch
+    analysis of sweeps (:mod:`nanoctl.analysis.batch`)."""
+
+    _connect = staticmethod(lambda syslist, **kw: lti_interconnect(syslist, **kw))
+
+
+def lti_interconnect(
+    syslist: Sequence[ct.StateSpace],
+    *,
+    inplist: Sequence[str],
+    outlist: Sequence[str],
+    name: str,
+    inputs: Sequence[str] | None = None,
+    outputs: Sequence[str] | None = None,
+    check_unused: bool = False,
+) -> ct.StateSpace:
+    """Linear systems joined by signal names, as ``control.interconnect`` joins them.
+
+    Every block input named ``s`` is driven by the block output named ``s`` (if any) plus
+    the external input ``s`` (if in ``inplist``); the outputs are the block outputs named in
+    ``outlist``. States are the blocks' states in order, named ``<block>_<state>``.
+
+    Parameters
+    ----------
+    syslist : sequence of control.StateSpace
+        The blocks, with named signals; continuous, or discrete with one common period.
+    inplist, outlist : sequence of str
+        External inputs and outputs (signal names; ``inputs``/``outputs``, if given, must
+        equal them).
+    name : str
+        Name of the result.
+    check_unused : bool
+        Ignored (accepted for signature compatibility).
+
+    Returns
+    -------
+    control.StateSpace
+
+    Raises
+    ------
+    NanoctlValueError
+        Two blocks producing one signal, an output or input name that no block has, or
+        an algebraic loop that cannot be solved.
+    """
+    del check_unused
+    if (inputs is not None and list(inputs) != list(inplist)) or (
+        outputs is not None and list(outputs) != list(outlist)
+    ):
+        raise NanoctlValueError("lti_interconnect: renamed inputs or outputs are not supported")
+    mats = [tuple(np.asarray(M, dtype=float) for M in (s.A, s.B, s.C, s.D)) for s in syslist]
+    nx = [m[0].shape[0] for m in mats]
+    nu = [m[1].shape[1] for m in mats]
+    ny = [m[2].shape[0] for m in mats]
+    N, U, Y = sum(nx), sum(nu), sum(ny)
+    A, B = np.zeros((N, N)), np.zeros((N, U))
+    C, D = np.zeros((Y, N)), np.zeros((Y, U))
+    ix = iu = iy = 0
+    in_names: list[str] = []
+    out_names: list[str] = []
+    states: list[str] = []
+    for s, (a, b, c, d), n, m, p in zip(syslist, mats, nx, nu, ny, strict=True):
+        A[ix : ix + n, ix : ix + n] = a
+        B[ix : ix + n, iu : iu + m] = b
+        C[iy : iy + p, ix : ix + n] = c
+        D[iy : iy + p, iu : iu + m] = d
+        ix, iu, iy = ix + n, iu + m, iy + p
+        in_names += list(s.input_labels)
+        out_names += list(s.output_labels)
+        states += [f"{s.name}_{x}" for x in s.state_labels]
+    if len(set(out_names)) != len(out_names):
+        dup = sorted({o for o in out_names if out_names.count(o) > 1})
+        raise NanoctlValueError(f"lti_interconnect: signal(s) {dup} produced by two blocks")
+    where = {o: j for j, o in enumerate(out_names)}
+    K = np.zeros((U, Y))  # block inputs from block outputs
+    E = np.zeros((U, len(inplist)))  # block inputs from external inputs
+    for i, nm in enumerate(in_names):
+        if nm in where:
+            K[i, where[nm]] = 1.0
+    for j, nm in enumerate(inplist):
+        hit = [i for i, x in enumerate(in_names) if x == nm]
+        if not hit:
+            raise NanoctlValueError(f"lti_interconnect: no block reads input {nm!r}")
+        E[hit, j] = 1.0
+    missing = [o for o in outlist if o not in where]
+    if missing:
+        raise NanoctlValueError(f"lti_interconnect: no block produces {missing}")
+    try:
+        M = np.linalg.solve(np.eye(Y) - D @ K, np.hstack([C, D @ E]))  # y = M [x; w]
+    except np.linalg.LinAlgError:
+        raise NanoctlValueError(f"lti_interconnect({name!r}): singular algebraic loop") from None
+    My, Mw = M[:, :N], M[:, N:]
+    BK = B @ K
+    Ac = A + BK @ My
+    Bc = BK @ Mw + B @ E
+    sel = [where[o] for o in outlist]
+    dts = [s.dt for s in syslist if s.dt is not None]
+    dt = next((t for t in dts if t), dts[0] if dts else None)
+    return ct.ss(
+        Ac,
+        Bc,
+        My[sel],
+        Mw[sel],
+        dt=dt,
+        inputs=list(inplist),
+        outputs=list(outlist),
+        states=states,
+        name=name,
+    )
 
 
 def _rename_input(sys: ct.StateSpace, old: str, new: str) -> ct.StateSpace:

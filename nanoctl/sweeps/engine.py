@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import logging
@@ -211,7 +212,10 @@ def _evaluate_batch(
             rows[i] = _row(spec, i, _status(exc), v, {}, {}, quantities)
     ok = list(params)
     try:
-        results = list(batch([params[i] for i in ok], [_context(spec, i) for i in ok]))
+        contexts = [
+            dataclasses.replace(_context(spec, i), quantities=tuple(quantities)) for i in ok
+        ]
+        results = list(batch([params[i] for i in ok], contexts))
     except Exception as exc:  # the whole batch failed: every sample of it gets the error
         results = [exc] * len(ok)
     if len(results) != len(ok):

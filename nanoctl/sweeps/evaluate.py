@@ -72,12 +72,16 @@ class EvaluationContext:
     options : mapping of str -> value
         The spec's ``[sweep.evaluator_options]`` (e.g. ``passivity = false`` for
         ``analyze``).
+    quantities : tuple of str
+        The result paths the sweep records (its table columns), so that an evaluator can
+        compute only those; empty when not known (the nominal evaluation: everything).
     """
 
     operating_points: tuple[str, ...]
     index: int
     seed: np.random.SeedSequence
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    quantities: tuple[str, ...] = ()
 
 
 _NONFINITE = {
@@ -215,6 +219,31 @@ def evaluate_analyze(params: ChainParams, context: EvaluationContext) -> Mapping
                 "sweep.evaluator = 'analyze': this nanoctl has no nanoctl.analyze (chain "
                 "analysis, issue 4/5); use evaluator = 'blocks' or a 'module:function'"
             ) from None
+    opts = _analyze_options(context)
+    chain = Chain(params)
+    failed: list[str] = []
+    ops = []
+    for name in context.operating_points:
+        try:
+            ops.append(chain.operating_point(name))
+        except NanoctlError as exc:
+            failed.append(f"{name}: {type(exc).__name__}: {exc}")
+    if not ops:
+        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
+    # one call for every point that exists: the blocks, the continuous counterpart and the
+    # RTWS environment are built once; the cached parametrised KYP problems are kept (the
+    # passivity solves do not warm-start, so a result does not depend on what was solved
+    # before: tests/test_sweep.py checks it)
+    try:
+        out = analyze(chain, operating_points=tuple(ops), **opts).to_dict()
+    except NanoctlError:
+        out = _analyze_each(analyze, chain, ops, opts, failed)
+    if failed:
+        out["status"] = "partial: " + "; ".join(failed)
+    return out
+
+
+def _analyze_options(context: EvaluationContext) -> dict[str, Any]:
     opts = dict(context.options)
     unknown = sorted(set(opts) - {"passivity"})
     if unknown:
@@ -222,42 +251,53 @@ def evaluate_analyze(params: ChainParams, context: EvaluationContext) -> Mapping
             f"sweep.evaluator_options.{unknown[0]}: not an option of evaluator 'analyze'; "
             "expected passivity"
         )
-    _fresh_solver_state()
-    chain = Chain(params)
+    return opts
+
+
+def _analyze_batch(
+    params_list: list[ChainParams], contexts: list[EvaluationContext]
+) -> list[Mapping[str, Any] | Exception]:
+    """Batch form of :func:`evaluate_analyze` (:func:`nanoctl.analysis.batch.analyze_batch`:
+    the chunk's models built directly from the parameters, only the recorded quantities'
+    groups computed, the poles of the whole chunk as one stacked eigenvalue problem, the
+    cached parametrised KYP problems). Numbers as the single form's up to the rounding of
+    the model matrices (tests/test_sweep.py states the tolerances)."""
+    from nanoctl.analysis.batch import analyze_batch
+
+    if not contexts:
+        return []
+    c0 = contexts[0]
+    opts = _analyze_options(c0)
+    return analyze_batch(
+        params_list,
+        c0.operating_points,
+        quantities=c0.quantities,
+        passivity=bool(opts.get("passivity", True)),
+    )
+
+
+evaluate_analyze.evaluate_batch = _analyze_batch  # type: ignore[attr-defined]
+
+
+def _analyze_each(
+    analyze: Callable[..., Any], chain: Any, ops: list[Any], opts: dict, failed: list[str]
+) -> dict[str, Any]:
+    """One ``analyze`` call per point (when the joint call raised): the points that fail are
+    appended to ``failed``, the others kept."""
     points: dict[str, Any] = {}
-    failed: list[str] = []
     out: dict[str, Any] = {}
-    for name in context.operating_points:
+    for op in ops:
         try:
-            d = analyze(chain, operating_points=(name,), **opts).to_dict()
+            d = analyze(chain, operating_points=(op,), **opts).to_dict()
         except NanoctlError as exc:
-            failed.append(f"{name}: {type(exc).__name__}: {exc}")
+            failed.append(f"{op.name}: {type(exc).__name__}: {exc}")
             continue
         points.update(d.pop("operating_points"))
         out.update(d)
     if not points:
         raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
     out["operating_points"] = points
-    if failed:
-        out["status"] = "partial: " + "; ".join(failed)
     return out
-
-
-def _fresh_solver_state() -> None:
-    """Drop the cached parametrised KYP problems of ``nanoctl.analysis.passivity``.
-
-    Measured: re-solving a cached cvxpy problem warm-starts from the previous sample's
-    solution, and the passivity index of a sample then depends on which samples the worker
-    evaluated before (1.69949 fresh, 1.69947 or NaN after others), which would make a sweep's
-    table depend on the chunking and the worker count. Fresh problems make every sample a
-    function of its parameters only (about 15-25 % more CPU per sample). A stopgap until the
-    analysis solves with ``warm_start=False``; harmless if the cache is gone.
-    """
-    from nanoctl.analysis import passivity
-
-    build = getattr(passivity, "_build_parametric", None)
-    if build is not None and hasattr(build, "cache_clear"):
-        build.cache_clear()
 
 
 EVALUATORS: dict[str, Evaluator] = {"analyze": evaluate_analyze, "blocks": evaluate_blocks}

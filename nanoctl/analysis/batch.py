@@ -1,0 +1,384 @@
+"""Batch form of :func:`nanoctl.analyze` for many parameter sets (robustness sweeps).
+
+``analyze_batch(params_list, operating_points, quantities=...)`` returns, for each parameter
+set, the mapping ``analyze(Chain(params), operating_points).to_dict()`` would give, restricted
+to the groups of results that ``quantities`` (dotted result paths) ask for, computed with the
+same numerical kernels. What makes it faster than a loop over ``analyze``:
+
+- the linear models come straight from the block matrices (:class:`DirectChain`: the blocks
+  joined by forming the interconnection matrices, not by python-control's interconnect,
+  which differentiates a nonlinear interconnected system numerically), and the analytic
+  Jacobians of :mod:`nanoctl.linearize`;
+- only what is asked for is computed: a loop's stability margin (an H-infinity norm, half
+  the cost of its margins) only when a stability-margin path is wanted, the continuous
+  haptic loop only when one of its paths is, the pole tables (participation factors) only
+  when ``poles.*`` is; the Colgate-Schenkel passivity, which does not depend on the operating
+  point, once per parameter set instead of once per point;
+- the least stable poles of every model of the batch are one stacked eigenvalue problem
+  (``numpy.linalg.eigvals`` on an (N, n, n) array of balanced state matrices);
+- the KYP LMIs are the cached parametrised cvxpy problems of
+  :mod:`nanoctl.analysis.passivity` (compiled once per structure, solved without warm start:
+  each result depends on its own data only).
+
+The numbers are those of :func:`nanoctl.analyze` up to the rounding of the model matrices
+(the direct interconnection differs from python-control's in the last bit): margins agree to
+about 1e-9 relative, passivity indices to the LMI solver's accuracy, verdicts exactly
+(tests/test_sweep.py checks it on random samples). A path that is not of the groups below
+makes the parameter set go through :func:`nanoctl.analyze` itself.
+
+Groups (per operating point ``<p>``): ``operating_point.*``, ``max_pole_real_1_per_s.*``,
+``stable.*``, ``poles.*``, ``{haptic_loop,afm_loop}.{sampled,continuous}.{margins,
+disk_margin}.*`` (and ``broken_at``, ``form``, ``description``, ``error``), ``passivity.*``,
+``sampled_passivity.*``, ``sampled_passivity_with_user.*``; and ``rtws_sample_period_s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.linalg import matrix_balance
+
+from .._blas import with_single_threaded_blas
+from ..errors import NanoctlError, NanoctlValueError
+from ..linearize import linearize, loop_transfer
+from ..models.chain import DirectChain
+from ..params import ChainParams
+from ._json import jsonable
+from .chain import LoopAnalysis, _on_continuous, _port, _rtws_environment, analyze
+from .disk import _siso as _disk_siso
+from .lti import matrices
+from .margins import _margins_siso
+from .poles import damping_table
+from .sampled import sampled_passivity
+
+__all__ = ["analyze_batch"]
+
+# the loops of analyze: (group, form) -> (signal, form of the chain, discrete, description)
+_LOOPS: dict[tuple[str, str], tuple[str, str, bool | None, str]] = {
+    ("haptic_loop", "sampled"): (
+        "F_sim",
+        "sampled",
+        True,
+        "exact sampled-data loop at the RTWS period",
+    ),
+    ("afm_loop", "sampled"): (
+        "F_can",
+        "sampled",
+        False,
+        "continuous, sampled RTWS outputs held at rest",
+    ),
+    ("haptic_loop", "continuous"): ("F_sim", "continuous", None, "continuous RTWS"),
+    ("afm_loop", "continuous"): ("F_can", "continuous", None, "continuous RTWS closed"),
+}
+# margin fields that need only the stability margin, only the phase crossovers (gain margin)
+# or only the gain crossovers (phase and delay margins); any other field needs everything
+_STABILITY_FIELDS = ("stability_margin", "sm_frequency_rad_s")
+_GM_FIELDS = ("gain_margin", "gain_margin_db", "gm_frequency_rad_s", "phase_crossovers")
+_PM_FIELDS = ("phase_margin_deg", "delay_margin_s", "pm_frequency_rad_s", "gain_crossovers")
+
+
+# port paths that the rho LMI and the frequency-domain witness decide (no nu LMI)
+_PORT_WITHOUT_NU = (
+    "passivity.is_passive",
+    "passivity.max_pole_real_1_per_s",
+    "passivity.indices.output_feedback",
+    "passivity.indices.is_passive",
+)
+
+
+class _Unsupported(Exception):
+    """A wanted path outside the batch's groups (the sample goes through analyze)."""
+
+
+@dataclass
+class _Wanted:
+    """What to compute at one operating point."""
+
+    op: bool = False
+    worst: bool = False
+    tables: bool = False
+    loops: dict[tuple[str, str], dict[str, bool]] = field(default_factory=dict)
+    port: bool = False
+    port_nu: bool = False
+    sampled_passivity: bool = False
+
+
+def _everything() -> _Wanted:
+    return _Wanted(
+        op=True,
+        worst=True,
+        tables=True,
+        loops={
+            k: dict.fromkeys(("margins", "disk", "stability", "gain", "phase"), True)
+            for k in _LOOPS
+        },
+        port=True,
+        sampled_passivity=True,
+    )
+
+
+def _parse(quantities: Sequence[str], points: Sequence[str]) -> dict[str, _Wanted]:
+    """Per point, the groups the quantities need; raises _Unsupported for other paths."""
+    if not quantities:
+        return {p: _everything() for p in points}
+    out = {p: _Wanted() for p in points}
+    for q in quantities:
+        if q in ("rtws_sample_period_s", "status"):
+            continue
+        parts = q.split(".")
+        if len(parts) < 3 or parts[0] != "operating_points" or parts[1] not in out:
+            raise _Unsupported(q)
+        w, rest = out[parts[1]], parts[2:]
+        head = rest[0]
+        if head == "operating_point":
+            w.op = True
+        elif head in ("max_pole_real_1_per_s", "stable"):
+            w.worst = True
+        elif head == "poles":
+            w.tables = True
+        elif head == "passivity":
+            w.port = True
+            w.port_nu |= ".".join(rest) not in _PORT_WITHOUT_NU
+        elif head in ("sampled_passivity", "sampled_passivity_with_user"):
+            w.sampled_passivity = True
+        elif head in ("haptic_loop", "afm_loop") and len(rest) >= 3 and ((head, rest[1]) in _LOOPS):
+            lw = w.loops.setdefault(
+                (head, rest[1]),
+                dict.fromkeys(("margins", "disk", "stability", "gain", "phase"), False),
+            )
+            if rest[2] == "margins":
+                lw["margins"] = True
+                f = rest[3] if len(rest) > 3 else ""
+                lw["stability"] |= f in _STABILITY_FIELDS or f == ""
+                lw["gain"] |= f not in _GM_FIELDS + _STABILITY_FIELDS
+                lw["phase"] |= f not in _PM_FIELDS + _STABILITY_FIELDS
+            elif rest[2] == "disk_margin":
+                lw["disk"] = True
+        else:
+            raise _Unsupported(q)
+    return out
+
+
+def _loop(chain: Any, op: Any, key: tuple[str, str], want: Mapping[str, bool]) -> dict:
+    """``LoopAnalysis.to_dict()`` of one loop, with the parts asked for (others None)."""
+    at, form, discrete, description = _LOOPS[key]
+    try:
+        R = matrices(loop_transfer(chain, op, at, discrete=discrete), "L")
+        m = (
+            _margins_siso(R, stability=want["stability"], gain=want["gain"], phase=want["phase"])
+            if want["margins"]
+            else None
+        )
+        d = _disk_siso(R, 0.0) if want["disk"] else None
+        la = LoopAnalysis(at, form, description, m, d)
+    except NanoctlError as exc:
+        la = LoopAnalysis(at, form, description, None, None, f"{type(exc).__name__}: {exc}")
+    return jsonable(la)
+
+
+def _balanced(A: np.ndarray) -> np.ndarray:
+    """A balanced as :func:`nanoctl.analysis.poles.damping_table` balances it."""
+    A = np.asarray(A, dtype=float)
+    return matrix_balance(A, permute=False, separate=True)[0] if A.size else A
+
+
+def _stacked_worst(mats: list[tuple[np.ndarray, float | None]]) -> list[float]:
+    """Least stable pole of each (A, dt): Re s, or log|z| / dt; eigenvalues of all the
+    matrices of one size in one stacked call."""
+    out = [-np.inf] * len(mats)
+    by_n: dict[int, list[int]] = {}
+    for k, (A, _dt) in enumerate(mats):
+        if A.shape[0]:
+            by_n.setdefault(A.shape[0], []).append(k)
+    for ks in by_n.values():
+        lam = np.linalg.eigvals(np.stack([mats[k][0] for k in ks]))
+        for k, row in zip(ks, lam, strict=True):
+            dt = mats[k][1]
+            if dt is None:
+                out[k] = float(np.max(row.real))
+            else:
+                with np.errstate(divide="ignore"):
+                    out[k] = float(np.max(np.log(np.abs(row))) / dt)
+    return out
+
+
+@dataclass
+class _Sample:
+    """One parameter set in progress."""
+
+    chain: Any
+    chain_c: Any
+    ops: dict[str, Any]
+    failed: list[str]
+    points: dict[str, dict[str, Any]] = field(default_factory=dict)
+    worst_slots: dict[tuple[str, str], int] = field(default_factory=dict)
+
+
+def _start(params: ChainParams, wanted: Mapping[str, _Wanted], mats: list) -> _Sample:
+    chain = DirectChain(params)
+    chain_c = DirectChain(params, rtws="continuous")
+    s = _Sample(chain, chain_c, {}, [])
+    for name, w in wanted.items():
+        try:
+            op = chain.operating_point(name)
+            op_c = _on_continuous(chain_c, op)
+            if w.worst:
+                Ad = np.asarray(linearize(chain, op, discrete=True).A, dtype=float)
+                Ac = np.asarray(linearize(chain_c, op_c).A, dtype=float)
+                slots = {}
+                for form, A, dt in (
+                    ("sampled", Ad, chain.sample_period_s),
+                    ("continuous", Ac, None),
+                ):
+                    slots[form] = len(mats)
+                    mats.append((_balanced(A), dt))
+                s.worst_slots.update({(name, f): k for f, k in slots.items()})
+        except NanoctlError as exc:
+            s.failed.append(f"{name}: {type(exc).__name__}: {exc}")
+            continue
+        s.ops[name] = (op, op_c)
+    if not s.ops:
+        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(s.failed))
+    return s
+
+
+def _finish(
+    s: _Sample, wanted: Mapping[str, _Wanted], worst: list[float], passivity: bool
+) -> dict[str, Any]:
+    p = s.chain.params
+    T = s.chain.sample_period_s
+    sp: dict[str, Any] = {}
+    if any(wanted[n].sampled_passivity for n in s.ops):
+        env = _rtws_environment(s.chain)
+        f = p.ffgd
+        b_dev = f.device_damping_n_s_per_m + f.motor_constant_n_per_a**2 / f.loop_resistance_ohm
+        sp = {
+            "sampled_passivity": jsonable(sampled_passivity(b_dev, T, env)),
+            "sampled_passivity_with_user": jsonable(
+                sampled_passivity(b_dev + p.user.damping_n_s_per_m, T, env)
+            ),
+        }
+    points: dict[str, Any] = {}
+    for name, (op, op_c) in s.ops.items():
+        w = wanted[name]
+        try:
+            d: dict[str, Any] = {}
+            if w.op:
+                d["operating_point"] = jsonable(op.to_dict())
+            if w.worst:
+                wr = {f: worst[s.worst_slots[(name, f)]] for f in ("sampled", "continuous")}
+                d["max_pole_real_1_per_s"] = jsonable(wr)
+                d["stable"] = {k: bool(v < 0) for k, v in wr.items()}
+            if w.tables:
+                d["poles"] = {
+                    "sampled": damping_table(linearize(s.chain, op, discrete=True)).to_dict(),
+                    "continuous": damping_table(linearize(s.chain_c, op_c)).to_dict(),
+                }
+            groups: dict[str, dict[str, Any]] = {}
+            for key, lw in w.loops.items():
+                chain, o = (s.chain, op) if _LOOPS[key][1] == "sampled" else (s.chain_c, op_c)
+                groups.setdefault(key[0], {})[key[1]] = _loop(chain, o, key, lw)
+            d.update(groups)
+            if w.port:
+                d["passivity"] = (
+                    jsonable(_port(s.chain_c, op_c, nu=w.port_nu)) if passivity else None
+                )
+            if w.sampled_passivity:
+                d.update(sp)
+        except NanoctlError as exc:
+            s.failed.append(f"{name}: {type(exc).__name__}: {exc}")
+            continue
+        points[name] = d
+    if not points:
+        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(s.failed))
+    out: dict[str, Any] = {"rtws_sample_period_s": T, "operating_points": points}
+    if s.failed:
+        out["status"] = "partial: " + "; ".join(s.failed)
+    return out
+
+
+def _through_analyze(
+    params: ChainParams, operating_points: Sequence[str], passivity: bool
+) -> dict[str, Any]:
+    """The single path (``nanoctl.analyze``), with the sweep's partial-point convention."""
+    from ..models.chain import Chain
+
+    chain = Chain(params)
+    failed: list[str] = []
+    ops = []
+    for name in operating_points:
+        try:
+            ops.append(chain.operating_point(name))
+        except NanoctlError as exc:
+            failed.append(f"{name}: {type(exc).__name__}: {exc}")
+    if not ops:
+        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
+    out = analyze(chain, operating_points=tuple(ops), passivity=passivity).to_dict()
+    if failed:
+        out["status"] = "partial: " + "; ".join(failed)
+    return out
+
+
+@with_single_threaded_blas
+def analyze_batch(
+    params_list: Sequence[ChainParams],
+    operating_points: Sequence[str],
+    *,
+    quantities: Sequence[str] = (),
+    passivity: bool = True,
+) -> list[dict[str, Any] | Exception]:
+    """The linear analysis of many parameter sets at named operating points.
+
+    Parameters
+    ----------
+    params_list : sequence of ChainParams
+        One parameter set per sample (the sampled chain ``Chain(params)`` of each).
+    operating_points : sequence of str
+        Names of :meth:`Chain.operating_point` (``free_space``, ``contact``, ...).
+    quantities : sequence of str
+        Dotted result paths of ``ChainAnalysis.to_dict()`` to compute (the groups they
+        belong to are computed, see the module docstring); empty: every group.
+    passivity : bool
+        Compute the user-port passivity indices (KYP LMIs).
+
+    Returns
+    -------
+    list of (dict or Exception)
+        Per parameter set, ``ChainAnalysis.to_dict()`` restricted to the groups asked for
+        (fields outside them absent; a loop's stability margin NaN unless asked for), with
+        ``"status": "partial: <point>: <error>"`` when a point does not exist; or the
+        exception that made the set fail (``no operating point could be analysed``, a
+        solver failure, ...).
+    """
+    points = tuple(operating_points)
+    if len(set(points)) != len(points):
+        raise NanoctlValueError(f"analyze_batch: operating point given twice in {points}")
+    try:
+        wanted = _parse(tuple(quantities), points)
+    except _Unsupported:
+        wanted = None
+    results: list[dict[str, Any] | Exception | None] = [None] * len(params_list)
+    if wanted is None:
+        for i, params in enumerate(params_list):
+            try:
+                results[i] = _through_analyze(params, points, passivity)
+            except Exception as exc:
+                results[i] = exc
+        return results  # type: ignore[return-value]
+    mats: list[tuple[np.ndarray, float | None]] = []
+    started: dict[int, _Sample] = {}
+    for i, params in enumerate(params_list):
+        try:
+            started[i] = _start(params, wanted, mats)
+        except Exception as exc:  # one bad set must not end the batch: returned as its result
+            results[i] = exc
+    worst = _stacked_worst(mats)
+    for i, s in started.items():
+        try:
+            results[i] = _finish(s, wanted, worst, passivity)
+        except Exception as exc:
+            results[i] = exc
+    return results  # type: ignore[return-value]
