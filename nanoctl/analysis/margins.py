@@ -232,6 +232,24 @@ class _Reference:
             return complex(np.inf)
         return complex(self._C @ x) + self._D
 
+    def many(self, ws: np.ndarray) -> list[complex]:
+        """``[self(w) for w in ws]``, the solves stacked in one LAPACK call (the same
+        routine per matrix: the values are those of the scalar calls, bit for bit)."""
+        ws = [float(w) for w in ws]
+        finite = [k for k, w in enumerate(ws) if not np.isinf(w)]
+        if self.R.n == 0 or len(finite) < 2:
+            return [self(w) for w in ws]
+        pts = np.array([self.point(ws[k]) for k in finite])
+        M = pts[:, None, None] * self._I[None] - self.R.A[None]
+        try:
+            X = np.linalg.solve(M, np.broadcast_to(self._B[:, None], (len(finite), self.R.n, 1)))
+        except np.linalg.LinAlgError:
+            return [self(w) for w in ws]
+        out = [self._D] * len(ws)
+        for k, x in zip(finite, X[:, :, 0], strict=True):
+            out[k] = complex(self._C @ x) + self._D
+        return out
+
 
 def _pencil_candidates(view: ContinuousView, kind: str) -> np.ndarray:
     """Physical frequencies (rad/s) proposed by the pencil of the normalised view."""
@@ -283,8 +301,11 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
     """Every crossing of the kind (rad/s), refined and checked on the reference."""
     if kind == "gain":
 
+        def f_of(v: complex) -> float:
+            return float(np.log(abs(v)))
+
         def f(w: float) -> float:
-            return float(np.log(abs(ref(w))))
+            return f_of(ref(w))
 
         def ok(w: float) -> bool:
             v = ref(w)
@@ -292,9 +313,11 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
 
     else:
 
-        def f(w: float) -> float:
-            v = ref(w)
+        def f_of(v: complex) -> float:
             return float(v.imag / abs(v))
+
+        def f(w: float) -> float:
+            return f_of(ref(w))
 
         def ok(w: float) -> bool:
             v = ref(w)
@@ -318,7 +341,7 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
         for c in found:
             probes += [c * (1 - 1e-7), c * (1 + 1e-7)]
         probes = np.unique(np.array(probes))
-        vals = np.array([f(float(w)) for w in probes])
+        vals = np.array([f_of(v) for v in ref.many(probes)])
         for a, b, fa, fb in zip(probes[:-1], probes[1:], vals[:-1], vals[1:], strict=True):
             if not (np.isfinite(fa) and np.isfinite(fb)) or np.sign(fa) == np.sign(fb):
                 continue
