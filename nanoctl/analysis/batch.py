@@ -34,6 +34,8 @@ disk_margin}.*`` (and ``broken_at``, ``form``, ``description``, ``error``), ``pa
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,7 +48,6 @@ from ..errors import NanoctlError, NanoctlValueError
 from ..linearize import linearize, loop_transfer
 from ..models.chain import DirectChain
 from ..params import ChainParams
-from ._json import jsonable
 from .chain import LoopAnalysis, _on_continuous, _port, _rtws_environment, analyze
 from .disk import _siso as _disk_siso
 from .lti import matrices
@@ -176,7 +177,28 @@ def _loop(chain: Any, op: Any, key: tuple[str, str], want: Mapping[str, bool]) -
         la = LoopAnalysis(at, form, description, m, d)
     except NanoctlError as exc:
         la = LoopAnalysis(at, form, description, None, None, f"{type(exc).__name__}: {exc}")
-    return jsonable(la)
+    return _scalars(la)
+
+
+def _scalars(value: Any) -> Any:
+    """The numeric leaves of a result for a flat table: what :func:`jsonable` gives, with
+    sequences and arrays left out (a table has no column for them), numbers unconverted
+    (non-finite floats stay floats) and enums as their value."""
+    if value is None or isinstance(value, (bool, str, int, float, np.bool_, np.number)):
+        return value
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, complex):
+        return {"real": value.real, "imag": value.imag}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {
+            str(k): _scalars(v)
+            for k, v in value.items()
+            if not isinstance(v, (list, tuple, np.ndarray))
+        }
+    return None
 
 
 def _balanced(A: np.ndarray) -> np.ndarray:
@@ -256,8 +278,8 @@ def _finish(
         f = p.ffgd
         b_dev = f.device_damping_n_s_per_m + f.motor_constant_n_per_a**2 / f.loop_resistance_ohm
         sp = {
-            "sampled_passivity": jsonable(sampled_passivity(b_dev, T, env)),
-            "sampled_passivity_with_user": jsonable(
+            "sampled_passivity": _scalars(sampled_passivity(b_dev, T, env)),
+            "sampled_passivity_with_user": _scalars(
                 sampled_passivity(b_dev + p.user.damping_n_s_per_m, T, env)
             ),
         }
@@ -267,10 +289,10 @@ def _finish(
         try:
             d: dict[str, Any] = {}
             if w.op:
-                d["operating_point"] = jsonable(op.to_dict())
+                d["operating_point"] = _scalars(op.to_dict())
             if w.worst:
                 wr = {f: worst[s.worst_slots[(name, f)]] for f in ("sampled", "continuous")}
-                d["max_pole_real_1_per_s"] = jsonable(wr)
+                d["max_pole_real_1_per_s"] = _scalars(wr)
                 d["stable"] = {k: bool(v < 0) for k, v in wr.items()}
             if w.tables:
                 d["poles"] = {
@@ -284,7 +306,7 @@ def _finish(
             d.update(groups)
             if w.port:
                 d["passivity"] = (
-                    jsonable(_port(s.chain_c, op_c, nu=w.port_nu)) if passivity else None
+                    _scalars(_port(s.chain_c, op_c, nu=w.port_nu)) if passivity else None
                 )
             if w.sampled_passivity:
                 d.update(sp)
