@@ -55,7 +55,7 @@ from .margins import _margins_siso
 from .poles import damping_table
 from .sampled import sampled_passivity
 
-__all__ = ["analyze_batch"]
+__all__ = ["analyze_batch", "analyze_points"]
 
 # the loops of analyze: (group, form) -> (signal, form of the chain, discrete, description)
 _LOOPS: dict[tuple[str, str], tuple[str, str, bool | None, str]] = {
@@ -322,10 +322,35 @@ def _finish(
     return out
 
 
-def _through_analyze(
-    params: ChainParams, operating_points: Sequence[str], passivity: bool
+def analyze_points(
+    params: ChainParams, operating_points: Sequence[str], *, passivity: bool = True
 ) -> dict[str, Any]:
-    """The single path (``nanoctl.analyze``), with the sweep's partial-point convention."""
+    """``nanoctl.analyze(Chain(params), operating_points).to_dict()`` for one parameter set,
+    with the sweeps' partial-point convention (the single form of the batch).
+
+    A point that does not exist for these parameters (say the adhesion limit beyond the FFGD
+    stroke), or whose analysis raises, is left out and named in ``"status": "partial:
+    <point>: <error>"``; the other points are kept. All points are analysed in one
+    ``analyze`` call (the blocks and the continuous counterpart are built once); only when
+    that call raises is each point analysed on its own.
+
+    Parameters
+    ----------
+    params : ChainParams
+    operating_points : sequence of str
+        Names of :meth:`Chain.operating_point`.
+    passivity : bool
+        Compute the user-port passivity indices.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    NanoctlValueError
+        When no point could be analysed.
+    """
     from ..models.chain import Chain
 
     chain = Chain(params)
@@ -336,11 +361,36 @@ def _through_analyze(
             ops.append(chain.operating_point(name))
         except NanoctlError as exc:
             failed.append(f"{name}: {type(exc).__name__}: {exc}")
-    if not ops:
-        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
-    out = analyze(chain, operating_points=tuple(ops), passivity=passivity).to_dict()
+    try:
+        out = _analyze_each(chain, ops, passivity, failed, joint=True)
+    except NanoctlError:
+        out = _analyze_each(chain, ops, passivity, failed, joint=False)
     if failed:
         out["status"] = "partial: " + "; ".join(failed)
+    return out
+
+
+def _analyze_each(
+    chain: Any, ops: list[Any], passivity: bool, failed: list[str], *, joint: bool
+) -> dict[str, Any]:
+    """``analyze`` of all points in one call (``joint``; an error propagates) or one call per
+    point (the points that fail are appended to ``failed``)."""
+    groups = [tuple(ops)] if joint else [(op,) for op in ops]
+    points: dict[str, Any] = {}
+    out: dict[str, Any] = {}
+    for group in groups if ops else ():
+        try:
+            d = analyze(chain, operating_points=group, passivity=passivity).to_dict()
+        except NanoctlError as exc:
+            if joint:
+                raise
+            failed.append(f"{group[0].name}: {type(exc).__name__}: {exc}")
+            continue
+        points.update(d.pop("operating_points"))
+        out.update(d)
+    if not points:
+        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
+    out["operating_points"] = points
     return out
 
 
@@ -386,7 +436,7 @@ def analyze_batch(
     if wanted is None:
         for i, params in enumerate(params_list):
             try:
-                results[i] = _through_analyze(params, points, passivity)
+                results[i] = analyze_points(params, points, passivity=passivity)
             except Exception as exc:
                 results[i] = exc
         return results  # type: ignore[return-value]

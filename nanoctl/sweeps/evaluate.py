@@ -6,7 +6,8 @@ Built in:
 
 - ``"analyze"``: :func:`evaluate_analyze`, the linear analysis of the chain at the spec's
   named operating points through ``nanoctl.analyze`` (poles, margins, disk margins,
-  passivity indices, sampled-data passivity; result paths as in ``ChainAnalysis.to_dict()``).
+  passivity indices, sampled-data passivity; result paths as in ``ChainAnalysis.to_dict()``),
+  with a batch form (:func:`nanoctl.analysis.batch.analyze_batch`) for the chunks.
 - ``"blocks"``: :func:`evaluate_blocks`, closed-form quantities a person can check by hand
   (cantilever resonance, stiffness, mass, Q, meniscus height, EVM virtual mass, the poles of
   each block); the known-answer tests of the sweep machinery use it.
@@ -197,50 +198,24 @@ def evaluate_analyze(params: ChainParams, context: EvaluationContext) -> Mapping
     Returns
     -------
     mapping
-        ``nanoctl.analyze(Chain(params), operating_points=..., **options).to_dict()``, one
-        operating point at a time: a point that does not exist for this sample (say the
-        adhesion limit beyond the FFGD stroke) leaves its own results out and sets
-        ``"status": "partial: <point>: <error>"``; the other points are kept.
+        ``nanoctl.analyze(Chain(params), operating_points=..., **options).to_dict()``
+        (:func:`nanoctl.analysis.batch.analyze_points`): a point that does not exist for
+        this sample (say the adhesion limit beyond the FFGD stroke) leaves its own results
+        out and sets ``"status": "partial: <point>: <error>"``; the other points are kept.
+        The batch form (``evaluate_analyze.evaluate_batch``, used by the engine for the
+        chunks) computes the recorded quantities of a whole chunk at once.
 
     Raises
     ------
     NanoctlValueError
-        When this version of nanoctl has no ``analyze``.
+        An unknown option, or no operating point that could be analysed.
     """
-    import nanoctl
-    from nanoctl.models.chain import Chain
+    from nanoctl.analysis.batch import analyze_points
 
-    analyze = getattr(nanoctl, "analyze", None)
-    if analyze is None:
-        try:
-            from nanoctl.analysis.chain import analyze  # type: ignore[no-redef]
-        except ImportError:
-            raise NanoctlValueError(
-                "sweep.evaluator = 'analyze': this nanoctl has no nanoctl.analyze (chain "
-                "analysis, issue 4/5); use evaluator = 'blocks' or a 'module:function'"
-            ) from None
     opts = _analyze_options(context)
-    chain = Chain(params)
-    failed: list[str] = []
-    ops = []
-    for name in context.operating_points:
-        try:
-            ops.append(chain.operating_point(name))
-        except NanoctlError as exc:
-            failed.append(f"{name}: {type(exc).__name__}: {exc}")
-    if not ops:
-        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
-    # one call for every point that exists: the blocks, the continuous counterpart and the
-    # RTWS environment are built once; the cached parametrised KYP problems are kept (the
-    # passivity solves do not warm-start, so a result does not depend on what was solved
-    # before: tests/test_sweep.py checks it)
-    try:
-        out = analyze(chain, operating_points=tuple(ops), **opts).to_dict()
-    except NanoctlError:
-        out = _analyze_each(analyze, chain, ops, opts, failed)
-    if failed:
-        out["status"] = "partial: " + "; ".join(failed)
-    return out
+    return analyze_points(
+        params, context.operating_points, passivity=bool(opts.get("passivity", True))
+    )
 
 
 def _analyze_options(context: EvaluationContext) -> dict[str, Any]:
@@ -277,27 +252,6 @@ def _analyze_batch(
 
 
 evaluate_analyze.evaluate_batch = _analyze_batch  # type: ignore[attr-defined]
-
-
-def _analyze_each(
-    analyze: Callable[..., Any], chain: Any, ops: list[Any], opts: dict, failed: list[str]
-) -> dict[str, Any]:
-    """One ``analyze`` call per point (when the joint call raised): the points that fail are
-    appended to ``failed``, the others kept."""
-    points: dict[str, Any] = {}
-    out: dict[str, Any] = {}
-    for op in ops:
-        try:
-            d = analyze(chain, operating_points=(op,), **opts).to_dict()
-        except NanoctlError as exc:
-            failed.append(f"{op.name}: {type(exc).__name__}: {exc}")
-            continue
-        points.update(d.pop("operating_points"))
-        out.update(d)
-    if not points:
-        raise NanoctlValueError("no operating point could be analysed: " + "; ".join(failed))
-    out["operating_points"] = points
-    return out
 
 
 EVALUATORS: dict[str, Evaluator] = {"analyze": evaluate_analyze, "blocks": evaluate_blocks}
