@@ -339,8 +339,9 @@ def test_reported_tip_force_includes_contact_dissipation():
     # contact
     law_all = chain.tipsample.force(res.signals["gap"][contact], True)
     dev = np.abs(res.signals["F_ts"][contact] - law_all) / np.abs(law_all)
-    idx = np.unique(np.concatenate([contact[np.argsort(dev)[-20:]],
-                                    contact[:: max(contact.size // 10, 1)]]))
+    idx = np.unique(
+        np.concatenate([contact[np.argsort(dev)[-20:]], contact[:: max(contact.size // 10, 1)]])
+    )
     assert dev.max() > 1e-3  # the dissipation term is exercised
     for k in idx:
         u = np.array([res.signals[e][k] if e in res.signals else 0.0 for e in ext])
@@ -358,3 +359,42 @@ def test_reported_tip_force_includes_contact_dissipation():
         base = (np.asarray(P.A) @ x + np.asarray(P.B) @ full)[j]
         F_nl = (dx[j] - base) / bF[j]
         assert res.signals["F_ts"][k] == pytest.approx(F_nl, rel=1e-6, abs=1e-15)
+
+
+def test_free_flight_long_steps_with_a_stiff_force_and_faint_ringing():
+    """After the snap-off at 2 V tip-sample voltage the electrostatic force stays stiff in free
+    flight (|F'| / k ~ 3e-5) while the ringing has died out: collocation steps spanning lever
+    periods stay accurate there (the unresolved ringing force |F'| amp is what they must bound,
+    not |F'| alone), against the same run at rtol 1e-9, and are not refused over and over."""
+    sc = load_scenario(ANALYSES / "withdrawal.toml")
+    p = sc.params.replace(tipsample={"voltage_v": 2.0})
+    sc = dataclasses.replace(sc, params=p)
+    chain = Chain(p)
+    r = simulate(chain, sc)
+    tight = simulate(chain, sc, rtol=1e-9)
+    t_off = r.events_of("snap_off")[0].time_s
+    k = p.cantilever.stiffness_n_per_m
+    after = r.t > t_off + 1.0
+    stiff = np.abs(chain.hybrid_model().tipsample.stiffness(r.signals["gap"][after], False))
+    assert stiff.max() / k > 1e-5  # the force is not soft in free flight
+    assert abs(t_off - tight.events_of("snap_off")[0].time_s) < 1e-7
+    for name in ("x_tip", "F_sim"):
+        rms = np.sqrt(np.mean((r.signals[name] - tight.signals[name]) ** 2))
+        assert rms / np.ptp(tight.signals[name]) < 1e-5, (name, rms)
+    # refused long steps are not retried within the interval (was a third of all attempts)
+    assert r.info["colloc_refined"] < 0.01 * r.info["colloc_attempts"], dict(r.info)
+
+
+def test_tight_tolerance_survives_the_impact():
+    """At rtol 1e-10 the contact impact of the approach (meniscus forming, contact
+    dissipation) is below what the tightened rtol / 1000 near folds allows in roundoff: the
+    integrator relaxes to rtol there instead of failing, and agrees with the default run on
+    the events to 0.01 us."""
+    sc = load_scenario(ANALYSES / "approach.toml")
+    chain = Chain(sc.params, rtws=sc.rtws)
+    r = simulate(chain, sc)
+    tight = simulate(chain, sc, rtol=1e-10)
+    assert [e.kind for e in tight.events] == [e.kind for e in r.events]
+    assert [e.kind for e in r.events][:2] == ["snap_in", "contact_made"]
+    for a, b in zip(r.events, tight.events, strict=True):
+        assert abs(a.time_s - b.time_s) < 1e-8, (a, b)

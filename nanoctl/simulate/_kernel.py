@@ -68,7 +68,7 @@ STATUS_STEP_TOO_SMALL = 1
 STATUS_EVENT_OVERFLOW = 2
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _lu_factor(M, piv):
     """In-place LU with partial pivoting of a small dense matrix."""
     n = M.shape[0]
@@ -96,7 +96,7 @@ def _lu_factor(M, piv):
                     M[i, j] -= f * M[k, j]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _lu_solve(M, piv, b):
     n = M.shape[0]
     for k in range(n):
@@ -131,7 +131,7 @@ def rows_dot(X, M):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _gap(x, cg, g_const):
     s = g_const
     for i in range(x.shape[0]):
@@ -139,7 +139,7 @@ def _gap(x, cg, g_const):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _gap_at(x, cg, g_const, dgw, w0, wd, tau):
     """The gap at state x with the external inputs on their ramps w0 + wd tau (tau: time
     since the stop, s)."""
@@ -149,7 +149,7 @@ def _gap_at(x, cg, g_const, dgw, w0, wd, tau):
     return g
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _rhs(
     x,
     w,
@@ -212,7 +212,7 @@ def _rhs(
     return F, dF, damp
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _inputs_at(ts, t_w0, w0, wd, gw, g_const, fc0, fcd, w, fc):
     """w(ts) and the constant part of the right-hand side at ts (written into w and fc);
     returns the gap's constant term at ts."""
@@ -226,7 +226,7 @@ def _inputs_at(ts, t_w0, w0, wd, gw, g_const, fc0, fcd, w, fc):
     return gc
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _rodas3_step(
     x,
     t,
@@ -330,7 +330,7 @@ def _rodas3_step(
     return np.sqrt(err / n)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _dopri_step(
     x,
     t,
@@ -427,7 +427,7 @@ def _dopri_step(
     return np.sqrt(err / n)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _step(
     use_dopri,
     x,
@@ -549,12 +549,24 @@ def _step(
 COLLOC_NODES = np.array([0.0, 0.5 - np.sqrt(21.0) / 14.0, 0.5, 0.5 + np.sqrt(21.0) / 14.0, 1.0])
 COLLOC_EMBEDDED = (0, 1, 3, 4)
 
+# The collocation's error estimate is the difference from the embedded four-node
+# interpolant: the error of that lower-order solution. The accepted five-node Lobatto
+# solution is superconvergent (the quadrature is exact to degree 7, so the interpolation
+# error integrates to a far smaller state error: about (omega h)^3 / 6 of the estimate at the
+# steps taken, omega h ~ 0.5); the estimate is scaled by 1/50 to measure the accepted
+# solution. Measured on the snap-off window (benchmarks/simulate.py): RMS error against the
+# reference unchanged within 2x at rtol 1e-6 and 1e-8 with 1/50, broken with 1/1000.
+_CX_ERR_SCALE = 0.02
+# Classic steps away from deep contact (static stiffness margin 1 - F'/k below 100) run at
+# rtol / 1000, see run_hybrid
+_TIGHT_MARGIN = 99.0
 _CX_OK = 0
 _CX_REFINE = 1
 _CX_LEAVE = 2
+_CX_SHORTEN = 3
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _colloc_step(
     x,
     tau0,
@@ -588,6 +600,8 @@ def _colloc_step(
     levels,
     level_men,
     soft_max,
+    soft_tol,
+    omega_lever,
     scale,
     rtol,
     c0,
@@ -717,19 +731,23 @@ def _colloc_step(
         lo = gmin - amp
         hi = gmax + amp
         if not (lo > a0):
-            return _CX_REFINE, 0.0
+            return _CX_SHORTEN, 0.0
         for L in range(levels.shape[0]):
             if (level_men[L] == 0 and men) or (level_men[L] == 1 and not men):
                 continue
             if levels[L] >= lo and levels[L] <= hi:
-                return _CX_REFINE, 0.0
+                return _CX_SHORTEN, 0.0
+        # the force's ringing part, |F'| amp, is not resolved: it would shift the lever's
+        # phase by |F'| / (2 k) omega hl over the step (a slow force error |F'| amp for
+        # steps under a radian); both stay below soft_tol (N), and |F'| below soft_max
+        wfac = amp * max(1.0, 0.5 * omega_lever * hl)
         for i in range(m):
-            if abs(dFst[i]) >= soft_max:
-                return _CX_REFINE, 0.0
+            if abs(dFst[i]) >= soft_max or abs(dFst[i]) * wfac > soft_tol:
+                return _CX_SHORTEN, 0.0
         _F, dlo = force_kernel(lo, men, packed)
         _F, dhi = force_kernel(hi, men, packed)
-        if abs(dlo) >= soft_max or abs(dhi) >= soft_max:
-            return _CX_REFINE, 0.0
+        if max(abs(dlo), abs(dhi)) >= soft_max or max(abs(dlo), abs(dhi)) * wfac > soft_tol:
+            return _CX_SHORTEN, 0.0
     err = 0.0
     for i in range(n):
         s = 0.0
@@ -742,7 +760,7 @@ def _colloc_step(
         xnew[i] = s
         tol = rtol * (scale[i] + max(abs(x[i]), abs(s)))
         err += (e / tol) ** 2
-    err = np.sqrt(err / n)
+    err = np.sqrt(err / n) * _CX_ERR_SCALE
     if not (err <= 1.0):
         return _CX_REFINE, err
     for k in range(ns):
@@ -756,8 +774,8 @@ def _colloc_step(
     return _CX_OK, err
 
 
-@njit(cache=True)
-def run_hybrid(
+@njit(cache=True, _nrt=False)
+def _run_core(
     x0,
     z0,
     uh0,
@@ -822,6 +840,7 @@ def run_hybrid(
     cx_S,
     cx_long,
     soft_max,
+    soft_tol,
     cdef,
     cdef_w,
     k_lever,
@@ -844,47 +863,60 @@ def run_hybrid(
     js_last,
     last_chunk,
     stats,
+    x,
+    xe,
+    xe_new,
+    K7,
+    z,
+    uh,
+    M,
+    piv,
+    K4,
+    wst,
+    fcs,
+    fts,
+    f,
+    xs,
+    xnew,
+    xtry,
+    act,
+    fc0,
+    fcd,
+    ys,
+    znew,
+    sat_state,
+    c0w,
+    c1w,
+    wt,
+    gst,
+    Fst,
+    dFst,
+    Jm,
+    pj,
+    dlw,
+    cgA,
 ):
-    """Integrate the hybrid system over the stop grid.
-
-    Returns (status, n_events, t_fail, n_steps, n_rejected); ``stats`` (int64, shape (6,))
-    accumulates the collocation attempts, Newton iterations, refinements, hand-overs to
-    the classic path, and the Dormand-Prince and RODAS3 steps. See the module docstring for
-    the equations; arrays are float64 (``is_sample``, ``out_index``, ``level_*`` int64).
-    ``level_men``: -1 any meniscus state, 0 only without, 1 only with a meniscus.
-    """
+    """The loop of :func:`run_hybrid` on preallocated scratch arrays; compiled without
+    reference counting (no allocation inside: the hot helpers are called with many
+    arrays, and the atomic reference-count updates cost more than the arithmetic)."""
     n = x0.shape[0]
     nh = uh0.shape[0]
-    cgA = np.zeros(n)
     for j in range(n):
         for i in range(n):
             cgA[j] += cg[i] * A[i, j]
     nz = z0.shape[0]
     ny = Cy.shape[0]
-    x = x0.copy()
-    xe = xe0.copy()
     ne = xe0.shape[0]
-    xe_new = np.empty(ne)
-    K7 = np.empty((7, x0.shape[0]))
-    z = z0.copy()
-    uh = uh0.copy()
-    M = np.empty((n, n))
-    piv = np.empty(n, dtype=np.int64)
-    K4 = np.empty((4, n))
-    wst = np.empty(w_start.shape[1])
-    fcs = np.empty(n)
-    fts = np.empty(n)
-    f = np.empty(n)
-    xs = np.empty(n)
-    xnew = np.empty(n)
-    xtry = np.empty(n)
-    act = np.ones(max(Cs.shape[0], 1))
-    fc0 = np.empty(n)
-    fcd = np.empty(n)
-    ys = np.empty(ny)
-    znew = np.empty(nz)
+    for i in range(n):
+        x[i] = x0[i]
+    for i in range(ne):
+        xe[i] = xe0[i]
+    for i in range(nz):
+        z[i] = z0[i]
+    for i in range(nh):
+        uh[i] = uh0[i]
+        sat_state[i] = sat_carry[i]
     # state carried between chunks of the stop grid (the caller reports progress between)
-    sat_state = sat_carry.copy()
     n_ev = n_ev0
     max_ev = ev_kind.shape[0]
     men = carry[0] > 0.5
@@ -895,17 +927,7 @@ def run_hybrid(
     pend_f = carry[5]
     cx_lev = int(carry[6])
     n_lev = cx_S.shape[0]
-    mcx = cx_S.shape[1]
     nw = w_start.shape[1]
-    c0w = np.empty(n)
-    c1w = np.empty(n)
-    wt = np.empty(nw)
-    gst = np.empty(mcx)
-    Fst = np.empty(mcx)
-    dFst = np.empty(mcx)
-    Jm = np.empty((max(mcx - 1, 1), max(mcx - 1, 1)))
-    pj = np.empty(max(mcx - 1, 1), dtype=np.int64)
-    dlw = np.empty(max(mcx - 1, 1))
     n_steps = 0
     n_rej = 0
     nlev = levels.shape[0]
@@ -1049,6 +1071,7 @@ def run_hybrid(
             nfine = 1 << (n_lev - 1)
             du = cx_h / nfine
             pos = 0
+            long_ok = True
             while pos < nfine:
                 hl = cx_h / (1 << cx_lev)
                 code, err = _colloc_step(
@@ -1084,6 +1107,8 @@ def run_hybrid(
                     levels,
                     level_men,
                     soft_max,
+                    soft_tol,
+                    omega_lever,
                     scale,
                     rtol,
                     c0w,
@@ -1103,19 +1128,31 @@ def run_hybrid(
                     stats[3] += 1
                     break
                 n_steps += 1
-                if code == _CX_REFINE:
+                if code == _CX_REFINE or code == _CX_SHORTEN:
                     n_rej += 1
                     stats[2] += 1
                     if cx_lev == n_lev - 1:
                         break
                     cx_lev += 1
+                    if code == _CX_SHORTEN:
+                        # no step spanning lever periods in this interval: the ringing
+                        # (amplitude fixed at the stop) meets a stiff force or a level
+                        long_ok = False
+                        while cx_lev < n_lev - 1 and cx_long[cx_lev]:
+                            cx_lev += 1
                     continue
                 for i in range(n):
                     x[i] = xnew[i]
                 pos += 1 << (n_lev - 1 - cx_lev)
-                if cx_lev > 0 and err < 1.0 / 64.0 and pos % (1 << (n_lev - cx_lev)) == 0:
+                if (
+                    cx_lev > 0
+                    and err < 1.0 / 64.0
+                    and pos % (1 << (n_lev - cx_lev)) == 0
+                    and (long_ok or not cx_long[cx_lev - 1])
+                ):
                     cx_lev -= 1
             t = t1 if pos == nfine else t0 + pos * du
+        relaxed = False
         while t < t1:
             hh = min(h, h_max, t1 - t)
             last = hh >= t1 - t
@@ -1124,13 +1161,17 @@ def run_hybrid(
             # the accuracy asks for is within the explicit stability bound h_explicit (the
             # fast snap-off departure); RODAS3 in contact otherwise (stiff, quasi-static)
             use_dopri = use_explicit and (gnow0 > a0_level or hh <= h_explicit)
+            # away from deep contact (static stiffness margin 1 - F'/k below 100: the
+            # approach to the contact branch's fold, the snap-off departure, free flight) the
+            # classic steps run at rtol / 1000: the fold's escape amplifies local errors into
+            # the snap-off time (measured: at rtol only near the fold, the snap-off window's
+            # error stalled at 1.4e-5 of range for rtol 1e-6 to 1e-8); the stop grid bounds
+            # these steps anyway, so the cost is small. Floored at 1e-12, and relaxed to rtol
+            # for the rest of the interval where even that underflows (roundoff at an impact).
             rtol_c = rtol
-            if not use_dopri:
-                # near a fold of the contact branch (static stiffness margin 1 - F'/k below
-                # 2) the escape amplifies local errors: contact steps at rtol / 1000 there
-                _Fn, dFn = force_kernel(gnow0, men, packed)
-                if dFn > -k_lever:
-                    rtol_c = rtol * 1e-3
+            _Fn, dFn = force_kernel(gnow0, men, packed)
+            if dFn > -_TIGHT_MARGIN * k_lever and not relaxed:
+                rtol_c = max(rtol * 1e-3, min(rtol, 1e-12))
             err, order = _step(
                 use_dopri,
                 x,
@@ -1177,6 +1218,12 @@ def run_hybrid(
                 fac = 0.2 if not np.isfinite(err) else max(0.2, 0.9 * err ** (-1.0 / order))
                 h = hh * fac
                 if h < 1e-15 * max(1.0, abs(t)) + 1e-18:
+                    if rtol_c < rtol:
+                        # the tightened tolerance is below what roundoff allows here (an
+                        # impact): the rest of this stop interval at rtol
+                        relaxed = True
+                        h = hh
+                        continue
                     return STATUS_STEP_TOO_SMALL, n_ev, t, n_steps, n_rej
                 continue
             # watched gap levels: locate the first crossing inside the accepted step
@@ -1378,3 +1425,232 @@ def run_hybrid(
     carry[5] = pend_f
     carry[6] = cx_lev
     return STATUS_OK, n_ev, stops[js_last], n_steps, n_rej
+
+
+@njit(cache=True)
+def run_hybrid(
+    x0,
+    z0,
+    uh0,
+    men0,
+    A,
+    bF,
+    Bh,
+    Bw,
+    cg,
+    dgh,
+    dgw,
+    g0,
+    Bs,
+    Cs,
+    Dsw,
+    slo,
+    shi,
+    Cy,
+    Dyw,
+    ylo,
+    yhi,
+    Ad,
+    Bd,
+    Cd,
+    Dd,
+    ulo,
+    uhi,
+    packed,
+    levels,
+    level_dir,
+    level_kind,
+    level_men,
+    a0_level,
+    capillary_on,
+    rupture_level,
+    stops,
+    is_sample,
+    out_index,
+    w_start,
+    w_rate,
+    scale,
+    rtol,
+    h_init,
+    h_max,
+    out_x,
+    out_uh,
+    out_men,
+    ev_kind,
+    ev_time,
+    ev_gap,
+    ev_force,
+    ev_aux,
+    cx_h,
+    cx_E,
+    cx_P1,
+    cx_P2,
+    cx_W,
+    cx_D,
+    cx_rE,
+    cx_r1,
+    cx_r2,
+    cx_S,
+    cx_long,
+    soft_max,
+    soft_tol,
+    cdef,
+    cdef_w,
+    k_lever,
+    omega_lever,
+    c_damp,
+    xe0,
+    Cye,
+    Ee_tab,
+    Geh_tab,
+    Gew0_tab,
+    Gew1_tab,
+    len_idx,
+    out_xe,
+    use_explicit,
+    h_explicit,
+    carry,
+    sat_carry,
+    n_ev0,
+    js_first,
+    js_last,
+    last_chunk,
+    stats,
+):
+    """Integrate the hybrid system over the stop grid.
+
+    Returns (status, n_events, t_fail, n_steps, n_rejected); ``stats`` (int64, shape (6,))
+    accumulates the collocation attempts, Newton iterations, refinements, hand-overs to
+    the classic path, and the Dormand-Prince and RODAS3 steps. See the module docstring for
+    the equations; arrays are float64 (``is_sample``, ``out_index``, ``level_*`` int64).
+    ``level_men``: -1 any meniscus state, 0 only without, 1 only with a meniscus.
+    """
+    n = x0.shape[0]
+    nz = z0.shape[0]
+    ny = Cy.shape[0]
+    ne = xe0.shape[0]
+    nh = uh0.shape[0]
+    nw = w_start.shape[1]
+    mcx = cx_S.shape[1]
+    nj = max(mcx - 1, 1)
+    return _run_core(
+        x0,
+        z0,
+        uh0,
+        men0,
+        A,
+        bF,
+        Bh,
+        Bw,
+        cg,
+        dgh,
+        dgw,
+        g0,
+        Bs,
+        Cs,
+        Dsw,
+        slo,
+        shi,
+        Cy,
+        Dyw,
+        ylo,
+        yhi,
+        Ad,
+        Bd,
+        Cd,
+        Dd,
+        ulo,
+        uhi,
+        packed,
+        levels,
+        level_dir,
+        level_kind,
+        level_men,
+        a0_level,
+        capillary_on,
+        rupture_level,
+        stops,
+        is_sample,
+        out_index,
+        w_start,
+        w_rate,
+        scale,
+        rtol,
+        h_init,
+        h_max,
+        out_x,
+        out_uh,
+        out_men,
+        ev_kind,
+        ev_time,
+        ev_gap,
+        ev_force,
+        ev_aux,
+        cx_h,
+        cx_E,
+        cx_P1,
+        cx_P2,
+        cx_W,
+        cx_D,
+        cx_rE,
+        cx_r1,
+        cx_r2,
+        cx_S,
+        cx_long,
+        soft_max,
+        soft_tol,
+        cdef,
+        cdef_w,
+        k_lever,
+        omega_lever,
+        c_damp,
+        xe0,
+        Cye,
+        Ee_tab,
+        Geh_tab,
+        Gew0_tab,
+        Gew1_tab,
+        len_idx,
+        out_xe,
+        use_explicit,
+        h_explicit,
+        carry,
+        sat_carry,
+        n_ev0,
+        js_first,
+        js_last,
+        last_chunk,
+        stats,
+        np.empty(n),
+        np.empty(ne),
+        np.empty(ne),
+        np.empty((7, n)),
+        np.empty(nz),
+        np.empty(nh),
+        np.empty((n, n)),
+        np.empty(n, dtype=np.int64),
+        np.empty((4, n)),
+        np.empty(nw),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.ones(max(Cs.shape[0], 1)),
+        np.empty(n),
+        np.empty(n),
+        np.empty(ny),
+        np.empty(nz),
+        np.empty(nh, dtype=np.int64),
+        np.empty(n),
+        np.empty(n),
+        np.empty(nw),
+        np.empty(mcx),
+        np.empty(mcx),
+        np.empty(mcx),
+        np.empty((nj, nj)),
+        np.empty(nj, dtype=np.int64),
+        np.empty(nj),
+        np.zeros(n),
+    )

@@ -410,6 +410,234 @@ def _given_state(initial_state, model: HybridModel, scenario: Scenario) -> tuple
     return x0, bool(scenario.initial_meniscus)
 
 
+class _Plant:
+    """The model's matrices in the kernel's layout (integrated / exactly stepped states,
+    watched levels, output assembly), built once per model by :func:`_plant_setup`."""
+
+    __slots__ = (
+        "A_e",
+        "B_eh",
+        "B_ew",
+        "C",
+        "CD",
+        "Cye",
+        "D",
+        "L_free",
+        "bF_i",
+        "c_tgr",
+        "cg_i",
+        "cg_rate",
+        "defl_scale_n",
+        "h_explicit",
+        "iF",
+        "ie",
+        "ig",
+        "ii",
+        "ins",
+        "iw",
+        "lever_args",
+        "n",
+        "outs",
+        "plant_args",
+        "ring_T",
+        "scale_i",
+        "use_explicit",
+    )
+
+
+def _plant_setup(model: HybridModel, params: ChainParams) -> _Plant:
+    """The per-model part of ``simulate``'s set-up (see :class:`_Plant`)."""
+    P = model.continuous
+    ins = list(P.input_labels)
+    outs = list(P.output_labels)
+    A = np.ascontiguousarray(P.A, dtype=float)
+    B = np.asarray(P.B, dtype=float)
+    C = np.asarray(P.C, dtype=float)
+    D = np.asarray(P.D, dtype=float)
+    n = A.shape[0]
+    iF = ins.index("F_ts")
+    ih = [ins.index(h) for h in model.held]
+    iw = [ins.index(w) for w in model.external]
+    ig = outs.index("gap_raw")
+    if abs(D[ig, iF]) > 0:
+        raise SimulationError("the gap depends directly on F_ts (algebraic loop)")
+    # saturations (continuous RTWS)
+    isat_u = [ins.index(u) for u, _y, _lo, _hi in model.saturations]
+    isat_y = [outs.index(y) for _u, y, _lo, _hi in model.saturations]
+    Bs = np.ascontiguousarray(B[:, isat_u]) if isat_u else np.zeros((n, 0))
+    Cs = np.ascontiguousarray(C[isat_y, :]) if isat_y else np.zeros((0, n))
+    Dsw = np.ascontiguousarray(D[np.ix_(isat_y, iw)]) if isat_y else np.zeros((0, len(iw)))
+    slo = np.array([s[2] for s in model.saturations], dtype=float)
+    shi = np.array([s[3] for s in model.saturations], dtype=float)
+    # discrete controller
+    if model.discrete is not None:
+        Dsys = model.discrete
+        Ad, Bd, Cd, Dd = (
+            np.ascontiguousarray(M, dtype=float) for M in (Dsys.A, Dsys.B, Dsys.C, Dsys.D)
+        )
+        iy = [outs.index(y) for y in model.measured]
+        Cy = np.ascontiguousarray(C[iy, :])
+        Dyw = np.ascontiguousarray(D[np.ix_(iy, iw)])
+        ylo = np.array([model.measured_limits.get(y, (-np.inf, np.inf))[0] for y in model.measured])
+        yhi = np.array([model.measured_limits.get(y, (-np.inf, np.inf))[1] for y in model.measured])
+        ulo = np.array([model.held_limits.get(h, (-np.inf, np.inf))[0] for h in model.held])
+        uhi = np.array([model.held_limits.get(h, (-np.inf, np.inf))[1] for h in model.held])
+    else:
+        Ad, Bd, Cd, Dd = (np.zeros((0, 0)) for _ in range(4))
+        Cy, Dyw = np.zeros((0, n)), np.zeros((0, len(iw)))
+        ylo = yhi = ulo = uhi = np.zeros(0)
+    # watched levels
+    ts = model.tipsample
+    tp = params.tipsample
+    a0 = tp.interatomic_distance_m
+    k_lever = params.cantilever.stiffness_n_per_m
+    folds_free, folds_men = ts.fold_gaps(k_lever, False), ts.fold_gaps(k_lever, True)
+    watched = [(a0, -1, K.EV_CONTACT_MADE, -1), (a0, 1, K.EV_CONTACT_LOST, -1)]
+    if tp.capillary_enabled:
+        watched.append((tp.rupture_gap_m, 1, K.EV_MENISCUS_BROKEN, 1))
+    if folds_free:
+        # the free-space attractive branch ends at its outermost fold
+        watched.append((max(folds_free), -1, K.EV_FOLD_DOWN, 0))
+        watched.append((max(folds_free), 1, K.EV_FOLD_UP, 0))
+    snap_off_folds = folds_men if tp.capillary_enabled else folds_free
+    if snap_off_folds:
+        # the contact branch ends at its innermost fold
+        watched.append((min(snap_off_folds), 1, K.EV_SNAP_OFF, 1 if tp.capillary_enabled else 0))
+    lv, ldir, lkind, lmen = (list(col) for col in zip(*watched, strict=True))
+    scale = np.ascontiguousarray(model.state_scale, dtype=float)
+    cdef = C[outs.index("F_can"), :]
+    ii, ie = _partition(A, B[:, iF], C[ig, :], Bs, Cs, cdef)
+    Ai = np.ascontiguousarray(A[np.ix_(ii, ii)])
+    # out of contact the integrated part is stepped explicitly (Dormand-Prince) when it is not
+    # stiff: its fastest mode is then the free lever, resolved anyway for the ringing phase
+    lam = np.abs(np.linalg.eigvals(Ai)) if ii.size else np.zeros(1)
+    # in contact the dissipation adds a fast real mode: explicit steps are stable below
+    # ~3.3 / |lambda| (Dormand-Prince on the negative real axis); keep a margin
+    c_contact = float(tp.contact_damping_n_s_per_m if tp.contact_enabled else 0.0)
+    bFi, cgi = B[ii, iF], C[ig, ii]
+    L_free = _free_linear_part(Ai, Bs, Cs, ii)
+    J_contact = L_free - c_contact * np.outer(bFi, cgi @ Ai)
+
+    def rows(M):
+        return np.ascontiguousarray(M[ii]).reshape(ii.size, M.shape[1])
+
+    def cols(M):
+        return np.ascontiguousarray(M[..., ii])
+
+    pl = _Plant()
+    pl.n, pl.ins, pl.outs, pl.C, pl.D, pl.iF, pl.iw, pl.ig, pl.ii, pl.ie = (
+        n,
+        ins,
+        outs,
+        C,
+        D,
+        iF,
+        iw,
+        ig,
+        ii,
+        ie,
+    )
+    pl.use_explicit = bool(lam.max() <= 4.0 * 2.0 * np.pi * params.cantilever.resonance_hz)
+    pl.h_explicit = 2.5 / max(float(np.abs(np.linalg.eigvals(J_contact)).max()), 1e-30)
+    pl.ring_T = 1.0 / params.cantilever.resonance_hz
+    pl.L_free = L_free
+    pl.bF_i = np.ascontiguousarray(bFi)
+    pl.cg_i = np.ascontiguousarray(cgi)
+    pl.scale_i = np.ascontiguousarray(scale[ii])
+    pl.defl_scale_n = float(np.sum(np.abs(cdef) * scale))
+    pl.c_tgr = C[outs.index("x_tgr"), :] if "x_tgr" in outs else None
+    pl.A_e, pl.B_eh, pl.B_ew = A[np.ix_(ie, ie)], B[np.ix_(ie, ih)], B[np.ix_(ie, iw)]
+    pl.Cye = np.ascontiguousarray(Cy[:, ie]).reshape(Cy.shape[0], ie.size)
+    # run_hybrid's arguments from A to capillary_on ... rupture_level, and from cdef to c_damp
+    pl.plant_args = (
+        Ai,
+        pl.bF_i,
+        rows(B[:, ih]),
+        rows(B[:, iw]),
+        cols(C[ig, :]),
+        np.ascontiguousarray(D[ig, ih]),
+        np.ascontiguousarray(D[ig, iw]),
+        -model.surface_m,
+        rows(Bs),
+        cols(Cs),
+        Dsw,
+        slo,
+        shi,
+        cols(Cy),
+        Dyw,
+        ylo,
+        yhi,
+        Ad,
+        Bd,
+        Cd,
+        Dd,
+        ulo,
+        uhi,
+        ts.packed(),
+        np.array(lv, dtype=float),
+        np.array(ldir, dtype=np.int64),
+        np.array(lkind, dtype=np.int64),
+        np.array(lmen, dtype=np.int64),
+        a0,
+        bool(tp.capillary_enabled),
+        tp.rupture_gap_m,
+    )
+    pl.lever_args = (
+        cols(cdef),
+        np.ascontiguousarray(D[outs.index("F_can"), iw]),
+        k_lever,
+        2.0 * np.pi * params.cantilever.resonance_hz,
+        c_contact,
+    )
+    # output assembly: [C D] and the gap rate's row [cg A, cg B] (the contact dissipation)
+    pl.CD = np.ascontiguousarray(np.hstack([C, D]))
+    cg = C[ig, :]
+    pl.cg_rate = np.ascontiguousarray(
+        np.concatenate([cg @ np.asarray(P.A), cg @ np.asarray(P.B)])[None, :]
+    )
+    return pl
+
+
+def _signals(model, pl: _Plant, params, profiles, out_x, out_uh, out_men, t_out) -> dict:
+    """Named signals (SI) from the stored states, held and external inputs: the plant's
+    outputs, its inputs (held, external, saturated), ``F_ts``, ``gap`` and ``meniscus``."""
+    n, ins, outs, ig, iF = pl.n, pl.ins, pl.outs, pl.ig, pl.iF
+    n_out = out_x.shape[0]
+    XW = np.zeros((n_out, n + len(ins)))
+    XW[:, :n] = out_x
+    XW[:, [n + ins.index(h) for h in model.held]] = out_uh
+    for j, name in enumerate(model.external):
+        if name in profiles:
+            prof, is_rate = profiles[name]
+            XW[:, n + pl.iw[j]] = prof.rate(t_out) if is_rate else prof(t_out)
+    CD = pl.CD
+    gap = K.rows_dot(XW, CD[ig : ig + 1])[:, 0] - model.surface_m
+    men = out_men.astype(bool)
+    ts = model.tipsample
+    F_ts = ts.force(gap, men)
+    tp_ = params.tipsample
+    if tp_.contact_enabled and tp_.contact_damping_n_s_per_m > 0.0:
+        # the contact dissipation the integrator applies: -c d(gap)/dt in contact
+        # (the gap rate does not depend on F_ts itself: cg . bF = 0)
+        XW[:, n + iF] = 0.0
+        rate = K.rows_dot(XW, pl.cg_rate)[:, 0]
+        in_contact = gap < tp_.interatomic_distance_m
+        F_ts = np.where(in_contact, F_ts - tp_.contact_damping_n_s_per_m * rate, F_ts)
+    XW[:, n + iF] = F_ts
+    for u_name, y_name, lo, hi in model.saturations:
+        y = K.rows_dot(XW, CD[outs.index(y_name) : outs.index(y_name) + 1])[:, 0]
+        XW[:, n + ins.index(u_name)] = np.clip(y, lo, hi)
+    W = XW[:, n:]
+    Y = K.rows_dot(XW, CD)
+    signals = {s: Y[:, outs.index(s)] for s in model.signals}
+    for name in (*model.held, *model.external, *(u for u, *_ in model.saturations)):
+        signals[name] = W[:, ins.index(name)]
+    signals["F_ts"] = F_ts
+    signals["gap"] = gap
+    signals["meniscus"] = out_men
+    return signals
+
+
 @with_single_threaded_blas
 def simulate(
     chain: Chain,
@@ -461,46 +689,10 @@ def simulate(
     t_wall = time.perf_counter()
     params = chain.params
     model, memo = _model_of(chain, scenario.system)
-    P = model.continuous
-    ins = list(P.input_labels)
-    outs = list(P.output_labels)
-    A = np.ascontiguousarray(P.A, dtype=float)
-    B = np.asarray(P.B, dtype=float)
-    C = np.asarray(P.C, dtype=float)
-    D = np.asarray(P.D, dtype=float)
-    n = A.shape[0]
-    iF = ins.index("F_ts")
-    ih = [ins.index(h) for h in model.held]
-    iw = [ins.index(w) for w in model.external]
-    ig = outs.index("gap_raw")
-    if abs(D[ig, iF]) > 0:
-        raise SimulationError("the gap depends directly on F_ts (algebraic loop)")
-    # saturations (continuous RTWS)
-    isat_u = [ins.index(u) for u, _y, _lo, _hi in model.saturations]
-    isat_y = [outs.index(y) for _u, y, _lo, _hi in model.saturations]
-    Bs = np.ascontiguousarray(B[:, isat_u]) if isat_u else np.zeros((n, 0))
-    Cs = np.ascontiguousarray(C[isat_y, :]) if isat_y else np.zeros((0, n))
-    Dsw = np.ascontiguousarray(D[np.ix_(isat_y, iw)]) if isat_y else np.zeros((0, len(iw)))
-    slo = np.array([s[2] for s in model.saturations], dtype=float)
-    shi = np.array([s[3] for s in model.saturations], dtype=float)
-    # discrete controller
-    T = model.sample_period_s
-    if model.discrete is not None:
-        Dsys = model.discrete
-        Ad, Bd, Cd, Dd = (
-            np.ascontiguousarray(M, dtype=float) for M in (Dsys.A, Dsys.B, Dsys.C, Dsys.D)
-        )
-        iy = [outs.index(y) for y in model.measured]
-        Cy = np.ascontiguousarray(C[iy, :])
-        Dyw = np.ascontiguousarray(D[np.ix_(iy, iw)])
-        ylo = np.array([model.measured_limits.get(y, (-np.inf, np.inf))[0] for y in model.measured])
-        yhi = np.array([model.measured_limits.get(y, (-np.inf, np.inf))[1] for y in model.measured])
-        ulo = np.array([model.held_limits.get(h, (-np.inf, np.inf))[0] for h in model.held])
-        uhi = np.array([model.held_limits.get(h, (-np.inf, np.inf))[1] for h in model.held])
-    else:
-        Ad, Bd, Cd, Dd = (np.zeros((0, 0)) for _ in range(4))
-        Cy, Dyw = np.zeros((0, n)), np.zeros((0, len(iw)))
-        ylo = yhi = ulo = uhi = np.zeros(0)
+    if "plant" not in memo:
+        memo["plant"] = _plant_setup(model, params)
+    pl = memo["plant"]
+    P, T, n = model.continuous, model.sample_period_s, pl.n
     # external inputs: piecewise linear on the stop grid
     profiles = _external_profiles(model, scenario, params)
     breaks = np.unique(
@@ -514,8 +706,8 @@ def simulate(
         raise NanoctlValueError(
             f"simulate: output_rate_hz = {output_rate_hz!r}: expected a positive rate in Hz"
         )
-    stops, is_sample, out_index, t_out = _stop_grid(
-        scenario.duration_s, T, 1.0 / output_rate_hz, breaks
+    stops, is_sample, out_index, t_out = _memo_tables(
+        _stop_grid, float(scenario.duration_s), T, 1.0 / output_rate_hz, breaks
     )
     nw = len(model.external)
     w_start = np.zeros((stops.size, nw))
@@ -533,93 +725,47 @@ def simulate(
     if initial_state is not None:
         x0, men_init = _given_state(initial_state, model, scenario)
         z0, uh0 = np.zeros(0), np.zeros(len(model.held))
-        gap_init = float(C[ig] @ x0 + D[ig, iw] @ w_start[0] - model.surface_m)
+        gap_init = float(pl.C[pl.ig] @ x0 + pl.D[pl.ig, pl.iw] @ w_start[0] - model.surface_m)
     else:
         x0, z0, uh0, men_init, gap_init = _initial_equilibrium(model, scenario, w_start[0], a0)
-    if model.measured:
+    if model.measured and pl.c_tgr is not None:
         stroke = params.ffgd.stroke_limit_m
-        x_tgr0 = (C[outs.index("x_tgr"), :] @ x0) if "x_tgr" in outs else 0.0
+        x_tgr0 = pl.c_tgr @ x0
         if abs(x_tgr0) > stroke:
             raise SimulationError(
                 f"scenario {scenario.name!r}: initial FFGD position {x_tgr0:.4e} m is outside "
                 f"the stroke +-{stroke} m"
             )
-    # watched levels
-    ts = model.tipsample
-    k_lever = params.cantilever.stiffness_n_per_m
-    if "folds" not in memo:
-        memo["folds"] = (ts.fold_gaps(k_lever, False), ts.fold_gaps(k_lever, True))
-    folds_free, folds_men = memo["folds"]
-    watched = [(a0, -1, K.EV_CONTACT_MADE, -1), (a0, 1, K.EV_CONTACT_LOST, -1)]
-    rupture = params.tipsample.rupture_gap_m
-    if params.tipsample.capillary_enabled:
-        watched.append((rupture, 1, K.EV_MENISCUS_BROKEN, 1))
-    if folds_free:
-        # the free-space attractive branch ends at its outermost fold
-        watched.append((max(folds_free), -1, K.EV_FOLD_DOWN, 0))
-        watched.append((max(folds_free), 1, K.EV_FOLD_UP, 0))
-    snap_off_folds = folds_men if params.tipsample.capillary_enabled else folds_free
-    if snap_off_folds:
-        # the contact branch ends at its innermost fold
-        watched.append(
-            (min(snap_off_folds), 1, K.EV_SNAP_OFF, 1 if params.tipsample.capillary_enabled else 0)
-        )
-    lv, ldir, lkind, lmen = (list(col) for col in zip(*watched, strict=True))
     n_out = int(out_index.max()) + 1
-    out_x = np.zeros((n_out, n))
     out_uh = np.zeros((n_out, len(model.held)))
     out_men = np.zeros(n_out)
+    # event buffers: written before they are read (only the first n_ev entries are used)
     max_ev = 100000
-    ev_kind = np.zeros(max_ev, dtype=np.int64)
-    ev_time = np.zeros(max_ev)
-    ev_gap = np.zeros(max_ev)
-    ev_force = np.zeros(max_ev)
-    ev_aux = np.zeros(max_ev, dtype=np.int64)
-    scale = np.ascontiguousarray(model.state_scale, dtype=float)
+    ev_kind = np.empty(max_ev, dtype=np.int64)
+    ev_time = np.empty(max_ev)
+    ev_gap = np.empty(max_ev)
+    ev_force = np.empty(max_ev)
+    ev_aux = np.empty(max_ev, dtype=np.int64)
     h_max = T if T is not None else 1.0 / output_rate_hz
-    cdef = C[outs.index("F_can"), :]
-    ii, ie = _partition(A, B[:, iF], C[ig, :], Bs, Cs, cdef)
-    Ai = np.ascontiguousarray(A[np.ix_(ii, ii)])
-    # out of contact the integrated part is stepped explicitly (Dormand-Prince) when it is not
-    # stiff: its fastest mode is then the free lever, resolved anyway for the ringing phase
-    lam = np.abs(np.linalg.eigvals(Ai)) if ii.size else np.zeros(1)
-    use_explicit = bool(lam.max() <= 4.0 * 2.0 * np.pi * params.cantilever.resonance_hz)
-    # in contact the dissipation adds a fast real mode: explicit steps are stable below
-    # ~3.3 / |lambda| (Dormand-Prince on the negative real axis); keep a margin
-    c_contact = float(
-        params.tipsample.contact_damping_n_s_per_m if params.tipsample.contact_enabled else 0.0
-    )
-    bFi, cgi = B[ii, iF], C[ig, ii]
-    J_contact = _free_linear_part(Ai, Bs, Cs, ii) - c_contact * np.outer(bFi, cgi @ Ai)
-    h_explicit = 2.5 / max(float(np.abs(np.linalg.eigvals(J_contact)).max()), 1e-30)
-    ring_T = 1.0 / params.cantilever.resonance_hz
+    k_lever = params.cantilever.stiffness_n_per_m
     cx_h = _base_interval(stops)
-    L_free = _free_linear_part(Ai, Bs, Cs, ii)
     cx = _memo_tables(
         _colloc_tables,
-        L_free,
-        np.ascontiguousarray(B[ii, iF]),
-        np.ascontiguousarray(C[ig, ii]),
+        pl.L_free,
+        pl.bF_i,
+        pl.cg_i,
         cx_h,
-        _colloc_levels(cx_h, ring_T),
-        ring_T,
+        _colloc_levels(cx_h, pl.ring_T),
+        pl.ring_T,
     )
     Ee_tab, Geh_tab, Gew0_tab, Gew1_tab, len_idx = _memo_tables(
-        _exact_tables,
-        A[np.ix_(ie, ie)],
-        B[np.ix_(ie, ih)],
-        B[np.ix_(ie, iw)],
-        stops,
+        _exact_tables, pl.A_e, pl.B_eh, pl.B_ew, stops
     )
-    out_xe = np.zeros((n_out, ie.size))
-    out_xi = np.zeros((n_out, ii.size))
-
-    def rows(M):
-        return np.ascontiguousarray(M[ii]).reshape(ii.size, M.shape[1])
-
-    def cols(M):
-        return np.ascontiguousarray(M[..., ii])
-
+    # the force error a long collocation step may leave (N): rtol times the deflection
+    # force's scale (the deflection row times the state scales)
+    soft_tol = float(rtol * pl.defl_scale_n)
+    out_xe = np.zeros((n_out, pl.ie.size))
+    out_xi = np.zeros((n_out, pl.ii.size))
     if progress:
         print(
             f"nanoctl simulate: {scenario.name}: {scenario.duration_s:g} s, "
@@ -627,8 +773,8 @@ def simulate(
             file=sys.stderr,
             flush=True,
         )
-    xi_run = np.ascontiguousarray(x0[ii])
-    xe_run = np.ascontiguousarray(x0[ie])
+    xi_run = np.ascontiguousarray(x0[pl.ii])
+    xe_run = np.ascontiguousarray(x0[pl.ie])
     z_run, uh_run = z0.copy(), uh0.copy()
     carry = np.array([1.0 if men_init else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     sat_carry = np.zeros(len(model.held), dtype=np.int64)
@@ -644,43 +790,13 @@ def simulate(
             z_run,
             uh_run,
             bool(men_init),
-            Ai,
-            np.ascontiguousarray(B[ii, iF]),
-            rows(B[:, ih]),
-            rows(B[:, iw]),
-            cols(C[ig, :]),
-            np.ascontiguousarray(D[ig, ih]),
-            np.ascontiguousarray(D[ig, iw]),
-            -model.surface_m,
-            rows(Bs),
-            cols(Cs),
-            Dsw,
-            slo,
-            shi,
-            cols(Cy),
-            Dyw,
-            ylo,
-            yhi,
-            Ad,
-            Bd,
-            Cd,
-            Dd,
-            ulo,
-            uhi,
-            ts.packed(),
-            np.array(lv, dtype=float),
-            np.array(ldir, dtype=np.int64),
-            np.array(lkind, dtype=np.int64),
-            np.array(lmen, dtype=np.int64),
-            a0,
-            bool(params.tipsample.capillary_enabled),
-            rupture,
+            *pl.plant_args,
             stops,
             is_sample,
             out_index,
             w_start,
             w_rate,
-            np.ascontiguousarray(scale[ii]),
+            pl.scale_i,
             float(rtol),
             float(min(h_max, 1e-6)),
             float(h_max),
@@ -694,26 +810,19 @@ def simulate(
             ev_aux,
             cx_h,
             *cx,
-            1e-5 * k_lever,
-            cols(cdef),
-            np.ascontiguousarray(D[outs.index("F_can"), iw]),
-            k_lever,
-            2.0 * np.pi * params.cantilever.resonance_hz,
-            float(
-                params.tipsample.contact_damping_n_s_per_m
-                if params.tipsample.contact_enabled
-                else 0.0
-            ),
+            1e-2 * k_lever,
+            soft_tol,
+            *pl.lever_args,
             xe_run,
-            np.ascontiguousarray(Cy[:, ie]).reshape(Cy.shape[0], ie.size),
+            pl.Cye,
             Ee_tab,
             Geh_tab,
             Gew0_tab,
             Gew1_tab,
             len_idx,
             out_xe,
-            bool(use_explicit),
-            h_explicit,
+            pl.use_explicit,
+            pl.h_explicit,
             carry,
             sat_carry,
             n_ev,
@@ -732,8 +841,6 @@ def simulate(
             )
     if progress:
         print(file=sys.stderr, flush=True)
-    out_x[:, ii] = out_xi
-    out_x[:, ie] = out_xe
     if status == K.STATUS_STEP_TOO_SMALL:
         raise SimulationError(
             f"scenario {scenario.name!r}: the integrator could not meet rtol = {rtol:g} at "
@@ -744,40 +851,10 @@ def simulate(
             f"scenario {scenario.name!r}: more than {max_ev} events by t = {t_end:.6f} s "
             "(chattering between contact and free flight?)"
         )
-    # signals from the stored states, held inputs and external inputs
-    W = np.zeros((n_out, P.ninputs))
-    W[:, ih] = out_uh
-    for j, name in enumerate(model.external):
-        if name in profiles:
-            prof, is_rate = profiles[name]
-            W[:, iw[j]] = prof.rate(t_out) if is_rate else prof(t_out)
-    XW = np.ascontiguousarray(np.hstack([out_x, W]))
-    CD = np.ascontiguousarray(np.hstack([C, D]))
-    gap = K.rows_dot(XW, CD[ig : ig + 1])[:, 0] - model.surface_m
-    men = out_men.astype(bool)
-    F_ts = ts.force(gap, men)
-    tp_ = params.tipsample
-    if tp_.contact_enabled and tp_.contact_damping_n_s_per_m > 0.0:
-        # the contact dissipation the integrator applies: -c d(gap)/dt in contact
-        # (the gap rate does not depend on F_ts itself: cg . bF = 0)
-        XW[:, n + iF] = 0.0
-        cg = CD[ig, :n]
-        rate = K.rows_dot(XW, np.ascontiguousarray(
-            np.concatenate([cg @ np.asarray(P.A), cg @ np.asarray(P.B)])[None, :]))[:, 0]
-        in_contact = gap < tp_.interatomic_distance_m
-        F_ts = np.where(in_contact, F_ts - tp_.contact_damping_n_s_per_m * rate, F_ts)
-    XW[:, n + iF] = F_ts
-    for u_name, y_name, lo, hi in model.saturations:
-        y = K.rows_dot(XW, CD[outs.index(y_name) : outs.index(y_name) + 1])[:, 0]
-        XW[:, n + ins.index(u_name)] = np.clip(y, lo, hi)
-    W = XW[:, n:]
-    Y = K.rows_dot(XW, CD)
-    signals = {s: Y[:, outs.index(s)] for s in model.signals}
-    for name in (*model.held, *model.external, *(u for u, *_ in model.saturations)):
-        signals[name] = W[:, ins.index(name)]
-    signals["F_ts"] = F_ts
-    signals["gap"] = gap
-    signals["meniscus"] = out_men
+    out_x = np.empty((n_out, n))
+    out_x[:, pl.ii] = out_xi
+    out_x[:, pl.ie] = out_xe
+    signals = _signals(model, pl, params, profiles, out_x, out_uh, out_men, t_out)
     events = tuple(
         Event(
             kind=_EVENT_NAMES[int(ev_kind[i])],
