@@ -674,3 +674,20 @@ def test_sample_9_disk_margin_of_the_single_form_is_the_dense_grid_value():
     alpha_grid = 1.0 / np.max(np.abs(1.0 / (1.0 + Lw + D[0, 0]) - 0.5))
     assert alpha_grid == pytest.approx(1.9081, abs=1e-4)  # the grid's own answer
     assert disk_margin(L).alpha == pytest.approx(alpha_grid, rel=1e-4)
+
+
+def test_a_two_worker_analyze_sweep_reproduces_the_committed_rows(cluster, tmp_path):
+    # the batch form through dask, other chunks (3 instead of the committed 10) on two
+    # workers: the first samples' rows are those of reports/robustness byte for byte
+    import tomllib
+
+    from nanoctl.sweeps import spec_from_dict as from_dict
+
+    data = tomllib.loads((ROOT / "analyses" / "robustness.toml").read_text())
+    data["sweep"].update(samples=8, chunk_size=3)
+    spec = from_dict(data, source=ROOT / "analyses" / "robustness.toml")
+    res = run(spec, out_dir=tmp_path / "s", scheduler=cluster.scheduler_address, figures=False)
+    new = res.table_path.read_text().splitlines()
+    committed = (ROOT / "reports" / "robustness" / "samples.csv").read_text().splitlines()
+    assert new[0] == committed[0] and len(new) == 9
+    assert new[1:] == committed[1:9]
