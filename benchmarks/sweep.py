@@ -7,6 +7,7 @@ numbers)::
 
     .venv/bin/python benchmarks/sweep.py                      # 10 000 linear, 1 000 nonlinear
     .venv/bin/python benchmarks/sweep.py --linear 2000 --nonlinear 100 --scaling 500
+    .venv/bin/python benchmarks/sweep.py --compare-cpu 40       # single vs batch form, CPU
 
 Each measurement starts its own ``LocalCluster`` (processes, one thread each, loopback) and
 times ``nanoctl.sweeps.run`` against it, so cluster start-up is reported apart. The linear
@@ -177,6 +178,39 @@ def _timed_sweep(spec: Any, workers: int) -> dict[str, float]:
     }
 
 
+def _chunk_cpu(spec: Any, quantities: tuple[str, ...], start: int, n: int, batch: bool) -> float:
+    """CPU seconds per sample of one chunk task in this process, batch or single form."""
+    import nanoctl.sweeps.evaluate as ev
+    from nanoctl.sweeps.engine import _evaluate_chunk
+
+    f = ev.evaluate_analyze
+    saved = f.__dict__.pop("evaluate_batch", None)
+    try:
+        if batch and saved is not None:
+            f.evaluate_batch = saved  # type: ignore[attr-defined]
+        _rows, _wall, cpu = _evaluate_chunk(spec, quantities, start, start + n)
+    finally:
+        if saved is not None:
+            f.evaluate_batch = saved  # type: ignore[attr-defined]
+    return cpu / n
+
+
+def compare_cpu(n: int, repeats: int = 2) -> dict[str, float]:
+    """CPU per sample (s) of the single and the batch form of ``analyze`` on the same chunk
+    of ``n`` samples, interleaved in one process, best of ``repeats`` (load-robust: both
+    sides see the same machine)."""
+    from nanoctl.sweeps.engine import _plan
+
+    spec = _spec("analyze", max(n, 1), n, False)
+    quantities = _plan(spec)[2]
+    _chunk_cpu(spec, quantities, 9000, 3, True)  # warm-up: imports, cvxpy compilation
+    best = {"single": float("inf"), "batch": float("inf")}
+    for _ in range(repeats):
+        for form in ("single", "batch"):
+            best[form] = min(best[form], _chunk_cpu(spec, quantities, 100, n, form == "batch"))
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--linear", type=int, default=10000, help="linear samples (2 workers)")
@@ -189,7 +223,22 @@ def main(argv: list[str] | None = None) -> int:
         default="/work/briefs/out/sweep_readme.md",
         help="Markdown output (table + README text)",
     )
+    ap.add_argument(
+        "--compare-cpu",
+        type=int,
+        default=0,
+        metavar="N",
+        help="only compare the CPU per sample of the single and batch forms on N samples",
+    )
     a = ap.parse_args(argv)
+    if a.compare_cpu:
+        best = compare_cpu(a.compare_cpu)
+        print(
+            f"CPU per sample, {a.compare_cpu} samples, best of 2, load average "
+            f"{os.getloadavg()[0]:.1f}: single form {1e3 * best['single']:.1f} ms, batch form "
+            f"{1e3 * best['batch']:.1f} ms ({best['single'] / best['batch']:.2f}x)"
+        )
+        return 0
     ev = a.evaluator or _linear_evaluator()
     load0 = os.getloadavg()[0]
     rows: list[tuple[str, dict[str, float]]] = []
