@@ -10,10 +10,13 @@ same numerical kernels. What makes it faster than a loop over ``analyze``:
   which differentiates a nonlinear interconnected system numerically), and the analytic
   Jacobians of :mod:`nanoctl.linearize`;
 - only what is asked for is computed: a loop's stability margin (an H-infinity norm, half
-  the cost of its margins) only when a stability-margin path is wanted, the continuous
-  haptic loop only when one of its paths is, the pole tables (participation factors) only
-  when ``poles.*`` is; the Colgate-Schenkel passivity, which does not depend on the operating
-  point, once per parameter set instead of once per point;
+  the cost of its margins) only when a stability-margin path is wanted, only the phase
+  crossings when only gain-margin paths are, the continuous haptic loop only when one of
+  its paths is, the pole tables (participation factors) only when ``poles.*`` is, the nu
+  LMIs only when a passivity path other than the verdict and rho is (see
+  ``passivity_indices(_nu=False)``); the Colgate-Schenkel passivity, which does not depend
+  on the operating point, once per parameter set instead of once per point. Fields left out
+  are NaN (a skipped margin) or absent;
 - the least stable poles of every model of the batch are one stacked eigenvalue problem
   (``numpy.linalg.eigvals`` on an (N, n, n) array of balanced state matrices);
 - the KYP LMIs are the cached parametrised cvxpy problems of
@@ -21,10 +24,16 @@ same numerical kernels. What makes it faster than a loop over ``analyze``:
   each result depends on its own data only).
 
 The numbers are those of :func:`nanoctl.analyze` up to the rounding of the model matrices
-(the direct interconnection differs from python-control's in the last bit): margins agree to
-about 1e-9 relative, passivity indices to the LMI solver's accuracy, verdicts exactly
-(tests/test_sweep.py checks it on random samples). A path that is not of the groups below
-makes the parameter set go through :func:`nanoctl.analyze` itself.
+(the direct interconnection differs from python-control's in the last bit): margins and
+disk margins agree to 1e-7 relative or better, poles to 1e-9, the output-feedback index to
+the LMI solver's accuracy (2e-4 relative at most over 500 samples), verdicts exactly
+(tests/test_sweep.py states and checks the tolerances). Where the analysis kernels are
+fragile the last bit can decide, and then either form can be the wrong one: over the 500
+committed samples, three AFM-loop disk margins (a very flat peak of |S - 1/2| that the
+level-set search misses; the single form missed it) and one free-space AFM-loop phase
+margin (a gain crossover far below the poles, next to a pole at zero; the batch form
+missed it). A path that is not of the groups below makes the parameter set go through
+:func:`nanoctl.analyze` itself (:func:`analyze_points`).
 
 Groups (per operating point ``<p>``): ``operating_point.*``, ``max_pole_real_1_per_s.*``,
 ``stable.*``, ``poles.*``, ``{haptic_loop,afm_loop}.{sampled,continuous}.{margins,
