@@ -14,8 +14,9 @@ The continuous part is stepped three ways:
   force along bF, so the linear part is integrated exactly from precomputed exponential
   tables (for the interval length and its halvings) and only the force is interpolated (at
   five Lobatto nodes, stage forces by Newton on the scalar stage gaps). Steps span whole
-  stop intervals, many lever periods when the force is soft, and are halved where the
-  embedded error estimate asks;
+  stop intervals, many lever periods when the ringing force they cannot resolve (the
+  force's stiffness times the ringing amplitude) is negligible, and are halved where the
+  error estimate asks;
 - otherwise out of contact: Dormand-Prince 5(4), explicit (the lever's ringing needs the
   order to keep its phase);
 - in contact: RODAS3 (Sandu et al., Atmos. Environ. 31, 1997), a four-stage L-stable,
@@ -24,7 +25,13 @@ The continuous part is stepped three ways:
   the stiff contact mode (the contact dissipation, ~4e6 1/s) is not excited.
 Every crossing of a watched gap level is located by secant iteration on the step length and
 becomes a stop, so the force law's discontinuities (meniscus formed or broken) are never
-stepped over.
+stepped over. Away from deep contact (the approach to a fold, the departure after a snap,
+free flight) the classic steps run at rtol / 1000: a fold's escape amplifies local errors
+into the snap time.
+
+The loop (``_run_core``) and its helpers are compiled without reference counting, on
+scratch arrays that ``run_hybrid`` allocates: they pass many arrays per call, and the atomic
+reference-count updates cost more than the arithmetic of these 8-state steps.
 """
 
 from __future__ import annotations
@@ -46,7 +53,7 @@ __all__ = [
     "STATUS_EVENT_OVERFLOW",
     "STATUS_OK",
     "STATUS_STEP_TOO_SMALL",
-    "rows_dot",
+    "assemble_outputs",
     "run_hybrid",
 ]
 
@@ -118,17 +125,46 @@ def _lu_solve(M, piv, b):
 
 
 @njit(cache=True)
-def rows_dot(X, M):
-    """X @ M.T for a tall X (shape (n, k)) and a small M (shape (p, k)), in plain loops:
-    multithreaded BLAS start-up costs more than the product on these shapes."""
-    out = np.zeros((X.shape[0], M.shape[0]))
-    for r in range(X.shape[0]):
-        for i in range(M.shape[0]):
-            s = 0.0
-            for j in range(M.shape[1]):
-                s += X[r, j] * M[i, j]
-            out[r, i] = s
-    return out
+def assemble_outputs(XW, men, CD, ig, surface, packed, c_damp, a0, cg_rate, iF, su, sy, slo, shi):
+    """The stored signals in one pass over the output instants.
+
+    ``XW`` (shape (n_out, n + n_inputs)): states, held and external inputs filled, the force
+    and saturated-input columns zero; completed in place (tip force column ``iF``, saturated
+    inputs ``su[k]`` = clip(row ``sy[k]`` of [C D], slo, shi)); ``men`` (shape (n_out,)):
+    the meniscus (0/1). The tip force is the law plus the contact dissipation
+    -c_damp d(gap)/dt (``cg_rate``: the gap rate's row) in contact, as the integrator applies
+    it. Returns (Y, gap, F): [C D] XW' row by row, the gap (m) and the force (N).
+    """
+    n_out = XW.shape[0]
+    m = XW.shape[1]
+    Y = np.empty((n_out, CD.shape[0]))
+    gap = np.empty(n_out)
+    F = np.empty(n_out)
+    for r in range(n_out):
+        s = 0.0
+        for j in range(m):
+            s += XW[r, j] * CD[ig, j]
+        g = s - surface
+        Fr, _d = force_kernel(g, men[r] > 0.5, packed)
+        if c_damp > 0.0 and g < a0:
+            rate = 0.0
+            for j in range(m):
+                rate += XW[r, j] * cg_rate[j]
+            Fr = Fr - c_damp * rate
+        XW[r, iF] = Fr
+        for k in range(su.shape[0]):
+            y = 0.0
+            for j in range(m):
+                y += XW[r, j] * CD[sy[k], j]
+            XW[r, su[k]] = min(max(y, slo[k]), shi[k])
+        for i in range(CD.shape[0]):
+            y = 0.0
+            for j in range(m):
+                y += XW[r, j] * CD[i, j]
+            Y[r, i] = y
+        gap[r] = g
+        F[r] = Fr
+    return Y, gap, F
 
 
 @njit(cache=True, _nrt=False)
@@ -1028,46 +1064,46 @@ def _run_core(
         # Free flight: exponential collocation over the stop interval (tables for the
         # interval length h and its halvings h / 2^lev), refined where the error asks, left
         # to the classic path at contact, watched levels and saturations.
-        if cx_h > 0.0 and abs((t1 - t0) - cx_h) <= 1e-9 * cx_h:
+        # (in contact at the stop the collocation would hand over at once: not tried)
+        gc0 = g_const
+        for j in range(nw):
+            gc0 += dgw[j] * w0[j]
+        if cx_h > 0.0 and abs((t1 - t0) - cx_h) <= 1e-9 * cx_h and _gap(x, cg, gc0) > a0_level:
             amp = 0.0
             if cx_long[0]:
                 # lever ringing amplitude sqrt(dev^2 + (v_rel / omega)^2) at the start (the
                 # deflection force is F_can = cdef . x + cdef_w . w)
-                gc0 = g_const
+                FA, _dFA, _dm = _rhs(
+                    x,
+                    w0,
+                    A,
+                    bF,
+                    cg,
+                    gc0,
+                    men,
+                    packed,
+                    Bs,
+                    Cs,
+                    Dsw,
+                    slo,
+                    shi,
+                    fc0,
+                    f,
+                    act,
+                    0.0,
+                    a0_level,
+                    0.0,
+                )
+                fdef = 0.0
+                vdef = 0.0
+                for i in range(n):
+                    fdef += cdef[i] * x[i]
+                    vdef += cdef[i] * f[i]
                 for j in range(nw):
-                    gc0 += dgw[j] * w0[j]
-                if _gap(x, cg, gc0) > a0_level:
-                    FA, _dFA, _dm = _rhs(
-                        x,
-                        w0,
-                        A,
-                        bF,
-                        cg,
-                        gc0,
-                        men,
-                        packed,
-                        Bs,
-                        Cs,
-                        Dsw,
-                        slo,
-                        shi,
-                        fc0,
-                        f,
-                        act,
-                        0.0,
-                        a0_level,
-                        0.0,
-                    )
-                    fdef = 0.0
-                    vdef = 0.0
-                    for i in range(n):
-                        fdef += cdef[i] * x[i]
-                        vdef += cdef[i] * f[i]
-                    for j in range(nw):
-                        fdef += cdef_w[j] * w0[j]
-                        vdef += cdef_w[j] * wd[j]
-                    dev = (fdef - FA) / k_lever
-                    amp = np.sqrt(dev * dev + (vdef / (k_lever * omega_lever)) ** 2)
+                    fdef += cdef_w[j] * w0[j]
+                    vdef += cdef_w[j] * wd[j]
+                dev = (fdef - FA) / k_lever
+                amp = np.sqrt(dev * dev + (vdef / (k_lever * omega_lever)) ** 2)
             nfine = 1 << (n_lev - 1)
             du = cx_h / nfine
             pos = 0

@@ -287,6 +287,12 @@ def _colloc_levels(h: float, ring_period_s: float) -> int:
     return 1 + int(max(0, min(13, np.ceil(np.log2(h / (ring_period_s / 64.0))))))
 
 
+def _grid(duration: float, sample_T: float | None, out_T: float, breaks: np.ndarray):
+    """``_stop_grid`` and the collocation's base step (``_base_interval`` of the stops)."""
+    stops, is_sample, out_index, t_out = _stop_grid(duration, sample_T, out_T, breaks)
+    return stops, is_sample, out_index, t_out, _base_interval(stops)
+
+
 def _base_interval(stops: np.ndarray) -> float:
     """The most frequent stop-interval length (s)."""
     dts = np.diff(stops)
@@ -419,14 +425,13 @@ class _Plant:
         "B_eh",
         "B_ew",
         "C",
-        "CD",
         "Cye",
         "D",
         "L_free",
+        "assembly_args",
         "bF_i",
         "c_tgr",
         "cg_i",
-        "cg_rate",
         "defl_scale_n",
         "h_explicit",
         "iF",
@@ -589,46 +594,39 @@ def _plant_setup(model: HybridModel, params: ChainParams) -> _Plant:
         2.0 * np.pi * params.cantilever.resonance_hz,
         c_contact,
     )
-    # output assembly: [C D] and the gap rate's row [cg A, cg B] (the contact dissipation)
-    pl.CD = np.ascontiguousarray(np.hstack([C, D]))
+    # output assembly (assemble_outputs): [C D], the gap rate's row [cg A, cg B] for the
+    # contact dissipation, the saturations
     cg = C[ig, :]
-    pl.cg_rate = np.ascontiguousarray(
-        np.concatenate([cg @ np.asarray(P.A), cg @ np.asarray(P.B)])[None, :]
+    pl.assembly_args = (
+        np.ascontiguousarray(np.hstack([C, D])),
+        ig,
+        float(model.surface_m),
+        ts.packed(),
+        c_contact,
+        a0,
+        np.ascontiguousarray(np.concatenate([cg @ np.asarray(P.A), cg @ np.asarray(P.B)])),
+        n + iF,
+        np.array([n + u for u in isat_u], dtype=np.int64),
+        np.array(isat_y, dtype=np.int64),
+        slo,
+        shi,
     )
     return pl
 
 
-def _signals(model, pl: _Plant, params, profiles, out_x, out_uh, out_men, t_out) -> dict:
+def _signals(model, pl: _Plant, profiles, out_x, out_uh, out_men, t_out) -> dict:
     """Named signals (SI) from the stored states, held and external inputs: the plant's
     outputs, its inputs (held, external, saturated), ``F_ts``, ``gap`` and ``meniscus``."""
-    n, ins, outs, ig, iF = pl.n, pl.ins, pl.outs, pl.ig, pl.iF
-    n_out = out_x.shape[0]
-    XW = np.zeros((n_out, n + len(ins)))
+    n, ins, outs = pl.n, pl.ins, pl.outs
+    XW = np.zeros((out_x.shape[0], n + len(ins)))
     XW[:, :n] = out_x
     XW[:, [n + ins.index(h) for h in model.held]] = out_uh
     for j, name in enumerate(model.external):
         if name in profiles:
             prof, is_rate = profiles[name]
             XW[:, n + pl.iw[j]] = prof.rate(t_out) if is_rate else prof(t_out)
-    CD = pl.CD
-    gap = K.rows_dot(XW, CD[ig : ig + 1])[:, 0] - model.surface_m
-    men = out_men.astype(bool)
-    ts = model.tipsample
-    F_ts = ts.force(gap, men)
-    tp_ = params.tipsample
-    if tp_.contact_enabled and tp_.contact_damping_n_s_per_m > 0.0:
-        # the contact dissipation the integrator applies: -c d(gap)/dt in contact
-        # (the gap rate does not depend on F_ts itself: cg . bF = 0)
-        XW[:, n + iF] = 0.0
-        rate = K.rows_dot(XW, pl.cg_rate)[:, 0]
-        in_contact = gap < tp_.interatomic_distance_m
-        F_ts = np.where(in_contact, F_ts - tp_.contact_damping_n_s_per_m * rate, F_ts)
-    XW[:, n + iF] = F_ts
-    for u_name, y_name, lo, hi in model.saturations:
-        y = K.rows_dot(XW, CD[outs.index(y_name) : outs.index(y_name) + 1])[:, 0]
-        XW[:, n + ins.index(u_name)] = np.clip(y, lo, hi)
+    Y, gap, F_ts = K.assemble_outputs(XW, out_men, *pl.assembly_args)
     W = XW[:, n:]
-    Y = K.rows_dot(XW, CD)
     signals = {s: Y[:, outs.index(s)] for s in model.signals}
     for name in (*model.held, *model.external, *(u for u, *_ in model.saturations)):
         signals[name] = W[:, ins.index(name)]
@@ -706,8 +704,8 @@ def simulate(
         raise NanoctlValueError(
             f"simulate: output_rate_hz = {output_rate_hz!r}: expected a positive rate in Hz"
         )
-    stops, is_sample, out_index, t_out = _memo_tables(
-        _stop_grid, float(scenario.duration_s), T, 1.0 / output_rate_hz, breaks
+    stops, is_sample, out_index, t_out, cx_h = _memo_tables(
+        _grid, float(scenario.duration_s), T, 1.0 / output_rate_hz, breaks
     )
     nw = len(model.external)
     w_start = np.zeros((stops.size, nw))
@@ -748,7 +746,6 @@ def simulate(
     ev_aux = np.empty(max_ev, dtype=np.int64)
     h_max = T if T is not None else 1.0 / output_rate_hz
     k_lever = params.cantilever.stiffness_n_per_m
-    cx_h = _base_interval(stops)
     cx = _memo_tables(
         _colloc_tables,
         pl.L_free,
@@ -854,7 +851,7 @@ def simulate(
     out_x = np.empty((n_out, n))
     out_x[:, pl.ii] = out_xi
     out_x[:, pl.ie] = out_xe
-    signals = _signals(model, pl, params, profiles, out_x, out_uh, out_men, t_out)
+    signals = _signals(model, pl, profiles, out_x, out_uh, out_men, t_out)
     events = tuple(
         Event(
             kind=_EVENT_NAMES[int(ev_kind[i])],
