@@ -29,8 +29,8 @@ stepped over. Away from deep contact (the approach to a fold, the departure afte
 free flight) the classic steps run at rtol / 1000: a fold's escape amplifies local errors
 into the snap time.
 
-The loop (``_run_core``) and its helpers are compiled without reference counting, on
-scratch arrays that ``run_hybrid`` allocates: they pass many arrays per call, and the atomic
+The loop (``run_hybrid``) and its helpers are compiled without reference counting, on
+scratch arrays allocated by the caller (``scratch``): they pass many arrays per call, and the atomic
 reference-count updates cost more than the arithmetic of these 8-state steps.
 """
 
@@ -55,6 +55,7 @@ __all__ = [
     "STATUS_STEP_TOO_SMALL",
     "assemble_outputs",
     "run_hybrid",
+    "scratch",
 ]
 
 EV_CONTACT_MADE = 0
@@ -811,7 +812,7 @@ def _colloc_step(
 
 
 @njit(cache=True, _nrt=False)
-def _run_core(
+def run_hybrid(
     x0,
     z0,
     uh0,
@@ -932,14 +933,24 @@ def _run_core(
     dlw,
     cgA,
 ):
-    """The loop of :func:`run_hybrid` on preallocated scratch arrays; compiled without
-    reference counting (no allocation inside: the hot helpers are called with many
-    arrays, and the atomic reference-count updates cost more than the arithmetic)."""
+    """Integrate the hybrid system over the stop grid.
+
+    Returns (status, n_events, t_fail, n_steps, n_rejected); ``stats`` (int64, shape (6,))
+    accumulates the collocation attempts, Newton iterations, refinements, hand-overs to
+    the classic path, and the Dormand-Prince and RODAS3 steps. See the module docstring for
+    the equations; arrays are float64 (``is_sample``, ``out_index``, ``level_*`` int64).
+    ``level_men``: -1 any meniscus state, 0 only without, 1 only with a meniscus. The
+    arguments from ``x`` on are scratch arrays (:func:`scratch`). Compiled without reference
+    counting (nothing is allocated inside): the hot helpers are called with many arrays, and
+    the atomic reference-count updates cost more than the arithmetic.
+    """
     n = x0.shape[0]
     nh = uh0.shape[0]
     for j in range(n):
+        s = 0.0
         for i in range(n):
-            cgA[j] += cg[i] * A[i, j]
+            s += cg[i] * A[i, j]
+        cgA[j] = s
     nz = z0.shape[0]
     ny = Cy.shape[0]
     ne = xe0.shape[0]
@@ -1463,230 +1474,36 @@ def _run_core(
     return STATUS_OK, n_ev, stops[js_last], n_steps, n_rej
 
 
-@njit(cache=True)
-def run_hybrid(
-    x0,
-    z0,
-    uh0,
-    men0,
-    A,
-    bF,
-    Bh,
-    Bw,
-    cg,
-    dgh,
-    dgw,
-    g0,
-    Bs,
-    Cs,
-    Dsw,
-    slo,
-    shi,
-    Cy,
-    Dyw,
-    ylo,
-    yhi,
-    Ad,
-    Bd,
-    Cd,
-    Dd,
-    ulo,
-    uhi,
-    packed,
-    levels,
-    level_dir,
-    level_kind,
-    level_men,
-    a0_level,
-    capillary_on,
-    rupture_level,
-    stops,
-    is_sample,
-    out_index,
-    w_start,
-    w_rate,
-    scale,
-    rtol,
-    h_init,
-    h_max,
-    out_x,
-    out_uh,
-    out_men,
-    ev_kind,
-    ev_time,
-    ev_gap,
-    ev_force,
-    ev_aux,
-    cx_h,
-    cx_E,
-    cx_P1,
-    cx_P2,
-    cx_W,
-    cx_D,
-    cx_rE,
-    cx_r1,
-    cx_r2,
-    cx_S,
-    cx_long,
-    soft_max,
-    soft_tol,
-    cdef,
-    cdef_w,
-    k_lever,
-    omega_lever,
-    c_damp,
-    xe0,
-    Cye,
-    Ee_tab,
-    Geh_tab,
-    Gew0_tab,
-    Gew1_tab,
-    len_idx,
-    out_xe,
-    use_explicit,
-    h_explicit,
-    carry,
-    sat_carry,
-    n_ev0,
-    js_first,
-    js_last,
-    last_chunk,
-    stats,
-):
-    """Integrate the hybrid system over the stop grid.
-
-    Returns (status, n_events, t_fail, n_steps, n_rejected); ``stats`` (int64, shape (6,))
-    accumulates the collocation attempts, Newton iterations, refinements, hand-overs to
-    the classic path, and the Dormand-Prince and RODAS3 steps. See the module docstring for
-    the equations; arrays are float64 (``is_sample``, ``out_index``, ``level_*`` int64).
-    ``level_men``: -1 any meniscus state, 0 only without, 1 only with a meniscus.
-    """
-    n = x0.shape[0]
-    nz = z0.shape[0]
-    ny = Cy.shape[0]
-    ne = xe0.shape[0]
-    nh = uh0.shape[0]
-    nw = w_start.shape[1]
-    mcx = cx_S.shape[1]
+def scratch(
+    n: int, ne: int, nz: int, nh: int, nw: int, ny: int, ns: int, mcx: int
+) -> tuple[np.ndarray, ...]:
+    """The scratch arrays of :func:`run_hybrid`, in its argument order: for n integrated and
+    ne exactly stepped states, nz controller states, nh held and nw external inputs, ny
+    measured outputs, ns continuous saturations and mcx collocation nodes."""
     nj = max(mcx - 1, 1)
-    return _run_core(
-        x0,
-        z0,
-        uh0,
-        men0,
-        A,
-        bF,
-        Bh,
-        Bw,
-        cg,
-        dgh,
-        dgw,
-        g0,
-        Bs,
-        Cs,
-        Dsw,
-        slo,
-        shi,
-        Cy,
-        Dyw,
-        ylo,
-        yhi,
-        Ad,
-        Bd,
-        Cd,
-        Dd,
-        ulo,
-        uhi,
-        packed,
-        levels,
-        level_dir,
-        level_kind,
-        level_men,
-        a0_level,
-        capillary_on,
-        rupture_level,
-        stops,
-        is_sample,
-        out_index,
-        w_start,
-        w_rate,
-        scale,
-        rtol,
-        h_init,
-        h_max,
-        out_x,
-        out_uh,
-        out_men,
-        ev_kind,
-        ev_time,
-        ev_gap,
-        ev_force,
-        ev_aux,
-        cx_h,
-        cx_E,
-        cx_P1,
-        cx_P2,
-        cx_W,
-        cx_D,
-        cx_rE,
-        cx_r1,
-        cx_r2,
-        cx_S,
-        cx_long,
-        soft_max,
-        soft_tol,
-        cdef,
-        cdef_w,
-        k_lever,
-        omega_lever,
-        c_damp,
-        xe0,
-        Cye,
-        Ee_tab,
-        Geh_tab,
-        Gew0_tab,
-        Gew1_tab,
-        len_idx,
-        out_xe,
-        use_explicit,
-        h_explicit,
-        carry,
-        sat_carry,
-        n_ev0,
-        js_first,
-        js_last,
-        last_chunk,
-        stats,
-        np.empty(n),
-        np.empty(ne),
-        np.empty(ne),
-        np.empty((7, n)),
-        np.empty(nz),
-        np.empty(nh),
-        np.empty((n, n)),
-        np.empty(n, dtype=np.int64),
-        np.empty((4, n)),
-        np.empty(nw),
-        np.empty(n),
-        np.empty(n),
-        np.empty(n),
-        np.empty(n),
-        np.empty(n),
-        np.empty(n),
-        np.ones(max(Cs.shape[0], 1)),
-        np.empty(n),
-        np.empty(n),
-        np.empty(ny),
-        np.empty(nz),
-        np.empty(nh, dtype=np.int64),
-        np.empty(n),
-        np.empty(n),
-        np.empty(nw),
-        np.empty(mcx),
-        np.empty(mcx),
-        np.empty(mcx),
-        np.empty((nj, nj)),
-        np.empty(nj, dtype=np.int64),
-        np.empty(nj),
-        np.zeros(n),
+    e = np.empty
+    return (
+        *(e(k) for k in (n, ne, ne)),
+        e((7, n)),
+        e(nz),
+        e(nh),
+        e((n, n)),
+        e(n, dtype=np.int64),
+        e((4, n)),
+        e(nw),
+        *(e(n) for _ in range(6)),
+        np.ones(max(ns, 1)),
+        e(n),
+        e(n),
+        e(ny),
+        e(nz),
+        e(nh, dtype=np.int64),
+        e(n),
+        e(n),
+        e(nw),
+        *(e(mcx) for _ in range(3)),
+        e((nj, nj)),
+        e(nj, dtype=np.int64),
+        e(nj),
+        e(n),
     )

@@ -17,6 +17,7 @@ from scipy.linalg import expm
 
 from .._atomic import replace_file
 from .._blas import with_single_threaded_blas
+from .._zoh import hold_ramp
 from ..errors import NanoctlValueError, SimulationError
 from ..models.chain import Chain, HybridModel
 from ..operating import equilibria
@@ -188,21 +189,6 @@ def _partition(A, bF, cg, Bs, Cs, cdef) -> tuple[np.ndarray, np.ndarray]:
     return idx[reached], idx[~reached]
 
 
-def _hold_exponentials(A, Bh, Bw, h):
-    """Exact transition over h for x' = A x + Bh uh + Bw (w0 + w' s) with uh, w0, w' held:
-    x(h) = E x + Gh uh + Gw0 w0 + Gw1 w', by one block exponential (Van Loan, IEEE TAC 1978).
-    """
-    n, nh, nw = A.shape[0], Bh.shape[1], Bw.shape[1]
-    m = n + nh + 2 * nw
-    M = np.zeros((m, m))
-    M[:n, :n] = A
-    M[:n, n : n + nh] = Bh
-    M[:n, n + nh : n + nh + nw] = Bw
-    M[n + nh : n + nh + nw, n + nh + nw :] = np.eye(nw)
-    X = expm(M * h)
-    return (X[:n, :n], X[:n, n : n + nh], X[:n, n + nh : n + nh + nw], X[:n, n + nh + nw :])
-
-
 def _colloc_tables(
     L: np.ndarray, bF: np.ndarray, cg: np.ndarray, h: float, n_lev: int, ring_period_s: float
 ) -> tuple[np.ndarray, ...]:
@@ -305,7 +291,7 @@ def _base_interval(stops: np.ndarray) -> float:
 
 
 def _exact_tables(Ae, Beh, Bew, stops):
-    """Tables of ``_hold_exponentials`` for the decoupled linear part, one per distinct
+    """Tables of ``nanoctl._zoh.hold_ramp`` for the decoupled linear part, one per distinct
     stop-interval length, and the table index of every stop."""
     ne, nh, nw = Ae.shape[0], Beh.shape[1], Bew.shape[1]
     dts = np.diff(stops)
@@ -316,7 +302,7 @@ def _exact_tables(Ae, Beh, Bew, stops):
     if ne:
         for k in range(keys.size):
             h = float(dts[np.argmax(inv == k)])
-            for tab, block in zip(tabs, _hold_exponentials(Ae, Beh, Bew, h), strict=True):
+            for tab, block in zip(tabs, hold_ramp(Ae, Beh, Bew, h), strict=True):
                 tab[k] = block
     return (*(np.ascontiguousarray(t) for t in tabs), len_idx)
 
@@ -781,6 +767,16 @@ def simulate(
     bounds = np.linspace(0, stops.size - 1, n_chunks + 1).round().astype(np.int64)
     n_ev, n_steps, n_rej = 0, 0, 0
     cx_stats = np.zeros(6, dtype=np.int64)
+    work = K.scratch(
+        pl.ii.size,
+        pl.ie.size,
+        z_run.size,
+        len(model.held),
+        len(model.external),
+        len(model.measured) if model.discrete is not None else 0,
+        len(model.saturations),
+        K.COLLOC_NODES.size,
+    )
     for c in range(n_chunks):
         status, n_ev, t_end, steps_c, rej_c = K.run_hybrid(
             xi_run,
@@ -827,6 +823,7 @@ def simulate(
             int(bounds[c + 1]),
             c == n_chunks - 1,
             cx_stats,
+            *work,
         )
         n_steps += steps_c
         n_rej += rej_c
