@@ -170,10 +170,17 @@ class ConicSolved:
 
     status: str
     x: np.ndarray | None
+    """The last iterate: for an optimal status, and for an iteration limit ("user_limit",
+    an uncertified point whose use needs its own verification)."""
     objective: float
     solve_time_s: float
     wall_time_s: float
     iterations: int
+    clarabel_status: str = ""
+    """Clarabel's own status ("Solved", "AlmostSolved", "MaxIterations", ...)."""
+    watched_met_at: int | None = None
+    """First iteration at which the watched tolerances of :meth:`ConicProblem.solve` were
+    met (None: never, or none watched)."""
 
 
 _STATUS = {
@@ -212,11 +219,21 @@ class ConicProblem:
         self._cache = None
 
     def solve(
-        self, settings: dict[str, float | int | bool], *, almost_solved: bool = False
+        self,
+        settings: dict[str, float | int | bool],
+        *,
+        almost_solved: bool = False,
+        watch: dict[str, float] | None = None,
     ) -> ConicSolved:
         """Solve with these Clarabel settings. ``almost_solved``: report Clarabel's
         "AlmostSolved" (the reduced tolerances met) as optimal, for settings whose reduced
-        tolerances are the accuracy actually required."""
+        tolerances are the accuracy actually required. ``watch``: other tolerances
+        (``tol_gap_abs``, ``tol_gap_rel``, ``tol_feas``) whose first iteration of being met
+        is recorded in ``watched_met_at`` (Clarabel's criteria: a gap below either gap
+        tolerance and both residuals below the feasibility tolerance). Clarabel's iterates do
+        not depend on the tolerances, only its stopping does, so this says where, and
+        whether, a solve at the watched tolerances would have stopped (checked on COMPleib:
+        the same iteration as that solve's on every plant)."""
         import clarabel
 
         t0 = time.perf_counter()
@@ -229,16 +246,34 @@ class ConicProblem:
         s = clarabel.DefaultSettings()
         for k, v in settings.items():
             setattr(s, k, v)
+        met: list[int] = []
+
+        def callback(info: object) -> bool:
+            if not met and watch is not None:
+                gap_ok = (
+                    info.gap_abs < watch["tol_gap_abs"]  # type: ignore[attr-defined]
+                    or info.gap_rel < watch["tol_gap_rel"]  # type: ignore[attr-defined]
+                )
+                feas = watch["tol_feas"]
+                if gap_ok and info.res_primal < feas and info.res_dual < feas:  # type: ignore[attr-defined]
+                    met.append(int(info.iterations))  # type: ignore[attr-defined]
+            return False
+
         try:
-            sol = clarabel.DefaultSolver(P, self.c, A, b, cones, s).solve()
+            solver = clarabel.DefaultSolver(P, self.c, A, b, cones, s)
+            if watch is not None:
+                solver.set_termination_callback(callback)
+            sol = solver.solve()
         except BaseException as e:  # a Rust panic surfaces as a PanicException
             if isinstance(e, KeyboardInterrupt | SystemExit):
                 raise
             return ConicSolved("solver_error", None, np.nan, 0.0, time.perf_counter() - t0, 0)
-        status = _STATUS.get(str(sol.status), "solver_error")
-        if almost_solved and status == "optimal_inaccurate" and str(sol.status) == "AlmostSolved":
+        raw = str(sol.status)
+        status = _STATUS.get(raw, "solver_error")
+        if almost_solved and status == "optimal_inaccurate" and raw == "AlmostSolved":
             status = "optimal"
-        x = np.asarray(sol.x, float) if status.startswith("optimal") else None
+        keep = status.startswith("optimal") or raw == "MaxIterations"
+        x = np.asarray(sol.x, float) if keep else None
         return ConicSolved(
             status,
             x,
@@ -246,4 +281,6 @@ class ConicProblem:
             float(sol.solve_time),
             time.perf_counter() - t0,
             int(sol.iterations),
+            raw,
+            met[0] if met else None,
         )

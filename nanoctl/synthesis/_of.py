@@ -213,10 +213,79 @@ def _design(
 ) -> SynthesisResult:
     npl = normalise_plant(part.blocks(zero_d22=True), part.dt, normalise)
     nreg = normalised_region(reg, npl)
+    conic_cache: dict[float, tuple] = {}
+    solved_by_conic = spec.conic is not None and nreg is None and opts.solver == "CLARABEL"
+    attempt = _attempt(part, npl, spec, reg, nreg, opts)
+    tight: _Tight | None = None
+    if solved_by_conic and opts.refine and relax == (1.0,):
+        tight = _solve_tight(npl, spec, opts, attempt, conic_cache)
+        if tight.out is not None and _bound_attained(tight.out, spec, npl):
+            return _result(part, npl, spec, opts, timer, normalise, tight.candidate(), True)
+    if tight is not None and tight.out is None and tight.standard_fails:
+        raise SolverError(
+            f"solver {opts.solver} stopped with status '{tight.status}' on the {spec.method} "
+            "LMI before reaching the requested tolerances (the solve at those tolerances "
+            "takes the same iterates); try SolverOptions(solver='SCS'), a looser tolerance, "
+            "normalise=True, or a minimal realisation of the plant"
+        )
+    good = tight if tight is not None and tight.out is not None else None
+    t_tight = tight.solver_time_s if tight is not None else 0.0
+    try:
+        # the refinement after the standard solve only if the tight solve gave no verified
+        # controller (else it is the refined candidate), see _standard
+        after = tight.iterations if tight is not None and tight.out is None else 0
+        std = _standard(part, npl, spec, reg, nreg, opts, timer, relax, attempt, conic_cache, after)
+    except SolverError:
+        if good is not None:
+            return _result(part, npl, spec, opts, timer, normalise, good.candidate(), True)
+        raise
+    if isinstance(std, SynthesisResult):  # infeasible at the default tolerances
+        if good is not None:
+            return _result(part, npl, spec, opts, timer, normalise, good.candidate(), True)
+        return std
+    t_all = std.solver_time_s + t_tight
+    if good is not None and _norm_key(good.out) < _norm_key(std.out):
+        return _result(part, npl, spec, opts, timer, normalise, good.candidate(t_all), True)
+    return _result(
+        part, npl, spec, opts, timer, normalise, std._replace(solver_time_s=t_all), std.refined
+    )
+
+
+class _Candidate(NamedTuple):
+    """A verified design: the attempt, the optimal normalised bounds of its LMI, the solver
+    time spent so far and the last solver status."""
+
+    out: _Attempt
+    opt_n: dict[str, float]
+    solver_time_s: float
+    status: str
+    refined: bool = False
+
+
+def _standard(
+    part: Partition,
+    npl: NormalisedPlant,
+    spec: Spec,
+    reg: Region | None,
+    nreg: Region | None,
+    opts: SolverOptions,
+    timer: Timer,
+    relax: tuple[float, ...],
+    attempt: Callable[[_sgc.SgcValues, dict[str, float]], _Attempt],
+    conic_cache: dict,
+    refine_below: int,
+) -> _Candidate | SynthesisResult:
+    """The design at the solver tolerance (times ``relax``): first solve, reconstruction and
+    the ladder if verification fails; then the refinement solve (:func:`_refine`, the better
+    verified controller kept) if the first certificate is large and the refinement's
+    iteration limit is below ``refine_below``, the iterations of a tight solve that gave no
+    verified controller (0: none). The refinement is the tight solve stopped earlier
+    (Clarabel is deterministic): with a limit at or above the tight solve's iterations it
+    would repeat it; stopped earlier it can end "almost solved" where the tight solve ran on
+    to a worse point (measured: COMPleib AC8, raw plant, 91 iterations 1.61739, 100 not
+    verified). An infeasible problem gives its SynthesisResult."""
     what = spec.method.replace("_", " ")
     cvx: _CvxProblem | None = None
-    conic_cache: dict[float, tuple] = {}
-    first_iterations = 0
     solved_by_conic = spec.conic is not None and nreg is None and opts.solver == "CLARABEL"
     if solved_by_conic:
         solved, values, opt_n, first_iterations = _solve_conic(npl, spec, opts, relax, conic_cache)
@@ -246,8 +315,6 @@ def _design(
     assert values is not None
     solver_time = solved.solver_time_s
     last_status = solved.cvxpy_status
-
-    attempt = _attempt(part, npl, spec, reg, nreg, opts)
     out = attempt(values, opt_n)
     if not out.ver.passed:
         if cvx is None:  # the ladder re-solves variants of the problem: pose it in cvxpy
@@ -271,13 +338,33 @@ def _design(
             + "; try SolverOptions(tolerance=1e-9), coupling_margin=1e-2, or another solver"
         )
     refined = False
-    if solved_by_conic and opts.refine and relax == (1.0,) and _approached(values):
+    if (
+        solved_by_conic
+        and _approached(values)
+        and _refine_limit(opts, first_iterations) < refine_below
+    ):
         ref = _refine(npl, spec, opts, attempt, conic_cache, first_iterations, opt_n)
         if ref is not None:
             out_r, opt_r, solver_r = ref
             solver_time += solver_r
             if _norm_key(out_r) < _norm_key(out):
                 out, opt_n, refined = out_r, opt_r, True
+    return _Candidate(out, opt_n, solver_time, last_status, refined)
+
+
+def _result(
+    part: Partition,
+    npl: NormalisedPlant,
+    spec: Spec,
+    opts: SolverOptions,
+    timer: Timer,
+    normalise: bool,
+    c: _Candidate,
+    refined: bool,
+) -> SynthesisResult:
+    """The SynthesisResult of a verified candidate (bounds and certificate in original
+    units; the LMI optimum and the back-off from it in ``details``)."""
+    out, opt_n = c.out, c.opt_n
     gamma, h2c = spec.to_original(out.bounds_n, npl.scaling)
     backoff = max(
         [0.0]
@@ -313,9 +400,9 @@ def _design(
             },
         ),
         solve_time_s=timer.elapsed_s,
-        solver_time_s=solver_time,
+        solver_time_s=c.solver_time_s,
         solver=opts.solver,
-        solver_status=last_status,
+        solver_status=c.status,
         details=details,
     )
 
@@ -360,6 +447,87 @@ def _solve_conic(
     return solved, values, opt_n, iterations
 
 
+TIGHT_MAX_ITER = 100
+"""Iteration limit of the tight first solve (:func:`_solve_tight`); when it is reached,
+Clarabel's reduced tolerances (the requested ones) decide. Measured on COMPleib: 20-60
+iterations at the default tolerances, 30-90 at the tight ones; AC8 stalls without
+converging for 355."""
+
+TIGHT_BOUND_RTOL = 1e-4
+"""The tight controller alone is kept only if its verified norm is within this of the LMI
+bound it came with (the bound is then the optimum the LMI can certify, and no other solve
+can do better than its tolerance). A norm well below its bound means the bound says little
+(optimum near zero, where the strictness margin bounds gamma from below, or a loose
+face of the optimum): measured on COMPleib AC1 (norm 1.8e-7 tight against 1.4e-9 at the
+default tolerances), UWV (2.3e-6 against 7.8e-7), AC5 (670.37 against 669.07); the
+standard design then runs too and the better verified controller is kept."""
+
+
+_FAILURES = ("NumericalError", "InsufficientProgress")
+"""Clarabel statuses of a solve that stopped on a numerical failure (not a limit)."""
+
+
+class _Tight(NamedTuple):
+    """Outcome of :func:`_solve_tight`: the verified attempt (None if the solve was not
+    optimal or the controller failed verification), its LMI optimum and the solver time."""
+
+    out: _Attempt | None
+    opt_n: dict[str, float]
+    solver_time_s: float
+    iterations: int
+    standard_fails: bool
+    """The solve at the default tolerances is known to fail (:func:`_solve_tight`)."""
+    status: str
+    """Clarabel's status of the tight solve."""
+
+    def candidate(self, solver_time_s: float | None = None) -> _Candidate:
+        assert self.out is not None
+        t = self.solver_time_s if solver_time_s is None else solver_time_s
+        return _Candidate(self.out, self.opt_n, t, "optimal")
+
+
+def _solve_tight(
+    npl: NormalisedPlant,
+    spec: Spec,
+    opts: SolverOptions,
+    attempt: Callable[[_sgc.SgcValues, dict[str, float]], _Attempt],
+    cache: dict,
+) -> _Tight:
+    """The first solve of :attr:`SolverOptions.refine`: the direct Clarabel problem at the
+    tight tolerances of :meth:`SolverOptions.clarabel_settings` (``refine=True``),
+    reconstructed and verified. A solve that stalls short of them (reduced tolerances met) or
+    stops at :data:`TIGHT_MAX_ITER` gives a candidate too, but only if its controller passes
+    the numpy verification (closed-loop norm and certificate checked independently of the
+    solver's claim)."""
+    prob, lay = _conic_problem(npl, spec, opts, 1.0, cache)
+    settings = opts.clarabel_settings(refine=True)
+    settings["max_iter"] = min(opts.max_iter, TIGHT_MAX_ITER)
+    res = prob.solve(settings, almost_solved=True, watch=opts.clarabel_settings())
+    # a numerical failure before the default tolerances were ever met: the solve at those
+    # tolerances follows the same iterates to the same failure (see ConicProblem.solve)
+    doomed = res.clarabel_status in _FAILURES and res.watched_met_at is None
+    if res.x is None:
+        return _Tight(None, {}, res.solve_time_s, res.iterations, doomed, res.clarabel_status)
+    opt_n = {k: float(lay.value(res.x, k)[0, 0]) for k in spec.conic_bounds}
+    out = attempt(_sgc.conic_values(lay, res.x), opt_n)
+    ok = out if out.ver.passed else None
+    return _Tight(ok, opt_n, res.solve_time_s, res.iterations, doomed, res.clarabel_status)
+
+
+def _bound_attained(out: _Attempt, spec: Spec, npl: NormalisedPlant) -> bool:
+    """Whether the verified norm is within :data:`TIGHT_BOUND_RTOL` of the certified bound."""
+    gamma = spec.to_original(out.bounds_n, npl.scaling).gamma
+    norm = out.ver.hinf_norm
+    return gamma is not None and norm is not None and norm >= gamma * (1 - TIGHT_BOUND_RTOL)
+
+
+def _norm_key(out: _Attempt) -> float:
+    """What a refinement or a ladder rung must improve: the verified closed-loop
+    H-infinity norm (H2 for H2 designs; feasibility designs: all equal)."""
+    v = out.ver.hinf_norm if out.ver.hinf_norm is not None else out.ver.h2_norm
+    return float(v) if v is not None else float("inf")
+
+
 REFINE_ITER_FACTOR = 3
 """Iteration limit of the refinement solve, relative to the first solve (+10); when it is
 reached, Clarabel's reduced tolerances (the requested ones) decide. Measured on COMPleib
@@ -381,11 +549,9 @@ def _approached(values: _sgc.SgcValues | None) -> bool:
     return size >= REFINE_MIN_SIZE
 
 
-def _norm_key(out: _Attempt) -> float:
-    """What a refinement or a ladder rung must improve: the verified closed-loop
-    H-infinity norm (H2 for H2 designs; feasibility designs: all equal)."""
-    v = out.ver.hinf_norm if out.ver.hinf_norm is not None else out.ver.h2_norm
-    return float(v) if v is not None else float("inf")
+def _refine_limit(opts: SolverOptions, first_iterations: int) -> int:
+    """Iteration limit of the refinement solve (see :data:`REFINE_ITER_FACTOR`)."""
+    return min(opts.max_iter, REFINE_ITER_FACTOR * first_iterations + 10)
 
 
 def _refine(
@@ -402,7 +568,7 @@ def _refine(
     optimal or the controller fails its verification (no ladder: the first design stands)."""
     prob, lay = _conic_problem(npl, spec, opts, 1.0, cache)
     settings = opts.clarabel_settings(refine=True)
-    settings["max_iter"] = min(opts.max_iter, REFINE_ITER_FACTOR * first_iterations + 10)
+    settings["max_iter"] = _refine_limit(opts, first_iterations)
     res = prob.solve(settings, almost_solved=True)
     if res.status != "optimal" or res.x is None:
         return None
