@@ -7,15 +7,23 @@ normalisation, tolerances 1e-9, strictness 1e-8: dkpy's documented Clarabel sett
 
 For every method: the gamma it reports, the achieved closed-loop H-infinity norm computed
 by one independent algorithm for all (nanoctl.analysis.hinf_norm, level-set, on
-``P.lft(K)``; "unstable" if the closed loop has a pole with Re >= 0), the wall time, and
-failures (exceptions, no controller, destabilising controller). ``hinfsyn`` runs in a
-subprocess with a timeout (SB10AD loops forever on some singular plants, e.g. AC3).
+``P.lft(K)``; "unstable" if the closed loop has a pole with Re >= 0), the wall time and the
+CPU time of the process (time.process_time; the load-robust figure on a shared machine),
+and failures (exceptions, no controller, destabilising controller). ``hinfsyn`` runs in a
+subprocess with a timeout (SB10AD loops forever on some singular plants, e.g. AC3). The
+three tools run one after the other on each plant (interleaved), BLAS single-threaded
+(OMP_NUM_THREADS=1 and threadpoolctl); the load average is printed at the start and end.
 
-Run: ``.venv/bin/python benchmarks/synthesis.py [--max-states 30] [--only AC1,HE1]``.
+Run: ``.venv/bin/python benchmarks/synthesis.py [--max-states 30] [--only AC1,HE1]
+[--no-hinfsyn]``.
 slycot and dkpy are benchmark-only dependencies (``pip install slycot dkpy``).
 """
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
 import json
@@ -28,6 +36,7 @@ from pathlib import Path
 import control
 import numpy as np
 
+from nanoctl._blas import single_threaded_blas
 from nanoctl.analysis.norms import hinf_norm
 from nanoctl.errors import NanoctlError
 from nanoctl.synthesis import hinf
@@ -116,12 +125,14 @@ def achieved_norm(P: control.StateSpace, K: control.StateSpace, ny: int, nu: int
 
 def _hinfsyn_worker(P, ny, nu, q) -> None:  # pragma: no cover - subprocess
     warnings.filterwarnings("ignore")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         K, _CL, gam, _rc = control.hinfsyn(P, ny, nu)
-        q.put(("ok", time.perf_counter() - t0, float(gam), (K.A, K.B, K.C, K.D)))
+        t, c = time.perf_counter() - t0, time.process_time() - c0
+        q.put(("ok", t, c, float(gam), (K.A, K.B, K.C, K.D)))
     except Exception as e:
-        q.put(("error", time.perf_counter() - t0, type(e).__name__ + ": " + str(e)[:60], None))
+        t, c = time.perf_counter() - t0, time.process_time() - c0
+        q.put(("error", t, c, type(e).__name__ + ": " + str(e)[:60], None))
 
 
 def run_hinfsyn(P, ny, nu, timeout_s: float) -> dict:
@@ -133,64 +144,62 @@ def run_hinfsyn(P, ny, nu, timeout_s: float) -> dict:
     if proc.is_alive():
         proc.terminate()
         proc.join()
-        return {"gamma": None, "norm": None, "time_s": timeout_s, "fail": f"timeout {timeout_s}s"}
+        return {
+            "gamma": None,
+            "norm": None,
+            "time_s": timeout_s,
+            "cpu_s": timeout_s,
+            "fail": f"timeout {timeout_s}s",
+        }
     if q.empty():
-        return {"gamma": None, "norm": None, "time_s": None, "fail": "crashed"}
-    kind, t, val, mats = q.get()
+        return {"gamma": None, "norm": None, "time_s": None, "cpu_s": None, "fail": "crashed"}
+    kind, t, c, val, mats = q.get()
     if kind != "ok":
-        return {"gamma": None, "norm": None, "time_s": t, "fail": val}
+        return {"gamma": None, "norm": None, "time_s": t, "cpu_s": c, "fail": val}
     K = control.ss(*mats)
-    return {"gamma": val, "norm": achieved_norm(P, K, ny, nu), "time_s": t, "fail": None}
+    return {
+        "gamma": val,
+        "norm": achieved_norm(P, K, ny, nu),
+        "time_s": t,
+        "cpu_s": c,
+        "fail": None,
+    }
+
+
+def _timed(fn) -> tuple[object, BaseException | None, float, float]:
+    """``fn()`` with its wall and CPU time: (value or None, exception or None, wall s, CPU s)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        with warnings.catch_warnings(), single_threaded_blas():
+            warnings.simplefilter("ignore")
+            out, err = fn(), None
+    except Exception as e:  # a failure of the tool (reported, not hidden)
+        out, err = None, e
+    return out, err, time.perf_counter() - t0, time.process_time() - c0
 
 
 def run_dkpy(P, ny, nu) -> dict:
     import dkpy
 
-    t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            K, _N, gam, _info = dkpy.HinfSynLmi().synthesize(P, ny, nu)
-    except Exception as e:
-        return {
-            "gamma": None,
-            "norm": None,
-            "time_s": time.perf_counter() - t0,
-            "fail": type(e).__name__ + ": " + str(e)[:60],
-        }
-    t = time.perf_counter() - t0
+    out, err, t, c = _timed(lambda: dkpy.HinfSynLmi().synthesize(P, ny, nu))
+    row = {"gamma": None, "norm": None, "time_s": t, "cpu_s": c, "fail": None}
+    if err is not None:
+        return row | {"fail": type(err).__name__ + ": " + str(err)[:60]}
+    K, _N, gam, _info = out  # type: ignore[misc]
     if K is None:
-        return {"gamma": None, "norm": None, "time_s": t, "fail": "no controller (status)"}
-    return {"gamma": float(gam), "norm": achieved_norm(P, K, ny, nu), "time_s": t, "fail": None}
+        return row | {"fail": "no controller (status)"}
+    return row | {"gamma": float(gam), "norm": achieved_norm(P, K, ny, nu)}
 
 
 def run_nanoctl(P, ny, nu) -> dict:
-    t0 = time.perf_counter()
-    try:
-        r = hinf(P, ny, nu)
-    except NanoctlError as e:
-        return {
-            "gamma": None,
-            "norm": None,
-            "time_s": time.perf_counter() - t0,
-            "fail": type(e).__name__ + ": " + str(e)[:60],
-        }
-    except Exception as e:  # a crash is a failure too (reported, not hidden)
-        return {
-            "gamma": None,
-            "norm": None,
-            "time_s": time.perf_counter() - t0,
-            "fail": "CRASH " + type(e).__name__ + ": " + str(e)[:50],
-        }
-    t = time.perf_counter() - t0
-    if not r.feasible:
-        return {"gamma": None, "norm": None, "time_s": t, "fail": f"{r.status.value}: {r.reason}"}
-    return {
-        "gamma": r.gamma,
-        "norm": achieved_norm(P, r.controller, ny, nu),
-        "time_s": t,
-        "fail": None,
-    }
+    r, err, t, c = _timed(lambda: hinf(P, ny, nu))
+    row = {"gamma": None, "norm": None, "time_s": t, "cpu_s": c, "fail": None}
+    if err is not None:
+        crash = "" if isinstance(err, NanoctlError) else "CRASH "
+        return row | {"fail": crash + type(err).__name__ + ": " + str(err)[:60]}
+    if not r.feasible:  # type: ignore[attr-defined]
+        return row | {"fail": f"{r.status.value}: {r.reason}"}  # type: ignore[attr-defined]
+    return row | {"gamma": r.gamma, "norm": achieved_norm(P, r.controller, ny, nu)}  # type: ignore[attr-defined]
 
 
 def _fmt(x: float | None) -> str:
@@ -207,6 +216,7 @@ def main() -> None:
     ap.add_argument("--only", type=str, default="")
     ap.add_argument("--timeout", type=float, default=30.0, help="hinfsyn timeout, s")
     ap.add_argument("--json", type=str, default="", help="write the raw results here")
+    ap.add_argument("--no-hinfsyn", action="store_true", help="skip python-control hinfsyn")
     args = ap.parse_args()
     only = [s for s in args.only.split(",") if s] or None
     problems = load_problems(args.max_states, only)
@@ -214,7 +224,7 @@ def main() -> None:
     try:
         import slycot  # noqa: F401
 
-        have_slycot = True
+        have_slycot = not args.no_hinfsyn
     except ImportError:
         have_slycot = False
     try:
@@ -223,11 +233,18 @@ def main() -> None:
         have_dkpy = True
     except ImportError:
         have_dkpy = False
+    load0 = os.getloadavg()
     print(
-        f"{len(problems)} COMPleib problems with at most {args.max_states} states; "
+        f"{len(problems)} problems (COMPleib with at most {args.max_states} states and the "
+        f"extra plants); load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}; "
         f"slycot {'yes' if have_slycot else 'NOT installed'}, "
         f"dkpy {'yes' if have_dkpy else 'NOT installed'}"
     )
+    # one untimed warm-up per in-process tool (imports, cvxpy and Clarabel first calls)
+    P0, ny0, nu0 = next(iter(problems.values()))
+    run_nanoctl(P0, ny0, nu0)
+    if have_dkpy:
+        run_dkpy(P0, ny0, nu0)
     rows = []
     head = (
         f"{'problem':8s} {'n':>3s} | {'nanoctl gamma':>13s} {'norm':>11s} {'t[s]':>6s} | "
@@ -287,9 +304,11 @@ def main() -> None:
             r for r in rs if r["fail"] is None and r["norm"] is not None and np.isfinite(r["norm"])
         ]
         times = [r["time_s"] for r in rs if r["time_s"] is not None]
+        cpus = [r["cpu_s"] for r in rs if r.get("cpu_s") is not None]
         print(
             f"{method:8s}: {len(ok)}/{len(rs)} stabilising controllers, median time "
-            f"{statistics.median(times):.3f} s, total {sum(times):.1f} s"
+            f"{statistics.median(times):.3f} s wall, {statistics.median(cpus):.3f} s CPU; "
+            f"total {sum(times):.1f} s wall, {sum(cpus):.1f} s CPU"
         )
     ok = {
         m: {
@@ -305,11 +324,15 @@ def main() -> None:
     for other in ("dkpy", "hinfsyn"):
         both = ok["nanoctl"] & ok[other]
         if both:
-            t_n = statistics.median(r["nanoctl"]["time_s"] for n, _, r in rows if n in both)
-            t_o = statistics.median(r[other]["time_s"] for n, _, r in rows if n in both)
+            med = {
+                (m, k): statistics.median(r[m][k] for n, _, r in rows if n in both)
+                for m in ("nanoctl", other)
+                for k in ("time_s", "cpu_s")
+            }
             print(
                 f"where nanoctl and {other} both succeed ({len(both)} plants): median time "
-                f"nanoctl {t_n:.3f} s, {other} {t_o:.3f} s"
+                f"nanoctl {med['nanoctl', 'time_s']:.3f} s wall / {med['nanoctl', 'cpu_s']:.3f} "
+                f"s CPU, {other} {med[other, 'time_s']:.3f} s / {med[other, 'cpu_s']:.3f} s"
             )
     rel = [
         (float(r["verdict"].split()[0]), name)
@@ -325,6 +348,8 @@ def main() -> None:
     fails = [name for name, _, r in rows if "others succeed" in r["verdict"]]
     print(f"nanoctl worse than the best other by > 0.1 %: {len(worse)} {worse}")
     print(f"nanoctl fails where another succeeds: {len(fails)} {fails}")
+    load1 = os.getloadavg()
+    print(f"load average at the end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     if args.json:
         Path(args.json).write_text(
             json.dumps(

@@ -9,6 +9,19 @@ design); otherwise, and for every later re-solve, through cvxpy. Plan: the norma
 then the plant as given, each at the solver tolerance, and only then both at relaxed
 tolerances (:attr:`SolverOptions.raw_fallback`, :attr:`SolverOptions.retry`).
 
+Tight first (:attr:`SolverOptions.refine`, direct Clarabel solves at the solver tolerance):
+the LMI is solved once at tighter tolerances; if its controller verifies and its norm is at
+its bound (within :data:`TIGHT_BOUND_RTOL`), that is the design: one solve. Otherwise the
+design at the requested tolerances runs as below, and the better verified controller is
+kept. Clarabel's iterates do not depend on the tolerances (only its stopping does), so the
+tight solve also tells, through a termination callback, whether the solve at the requested
+tolerances would reach them: if it would not, that solve is skipped (it would fail at the
+same iterate) and the plan moves on. Measured on the 70 plants of benchmarks/synthesis.py:
+32 designs take a single solve (before: 11; most singular plants took two, the first solve
+and a refinement), 130 direct Clarabel solves in all (before: 152), and every achieved norm
+within 3e-6 of the earlier design's except TF1 (+2.1e-4) and NN11 (+1.6e-3, still 0.7 %
+below dkpy's).
+
 Reconstruction ladder (numerically careful reconstruction): an interior-point solution at
 the optimum sits on the boundary of the LMI set, where ``I - X Y`` is close to singular and
 the variables can be large (for singular plants the infimum is only approached as they
@@ -30,12 +43,15 @@ the passing controller with the lowest verified norm and stopping at the first w
    ``X, Y <= kappa I`` and ``|Theta^|_F <= kappa`` (the smallest, most central certificate
    at that level); then the size limited to a tenth; then ``b (1 + 100 backoff)``.
 
-Refinement (:attr:`SolverOptions.refine`, H-infinity): when the first certificate is large,
-the LMI is solved once more at tighter tolerances and the better verified controller kept.
+Refinement (H-infinity, after the design at the requested tolerances when the tight solve
+gave no verified controller): when the first certificate is large, the LMI is solved once
+more at the tight tolerances with an iteration limit below the tight solve's (else it would
+repeat it) and the better verified controller kept.
 
 The reported bounds are those certified by the LMI solution the controller came from; the
 optimum is kept in ``details`` (``gamma_optimal``, ``h2_cost_optimal``) with the relative
-``backoff`` between them, and ``refined`` says whether the refinement's controller was kept.
+``backoff`` between them, and ``refined`` says whether the controller came from a solve at
+the tight tolerances (the tight first solve or the refinement).
 """
 
 from __future__ import annotations

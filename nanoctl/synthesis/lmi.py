@@ -137,17 +137,18 @@ class SolverOptions:
         Retry an inaccurate or failed solve with tolerances and strictness relaxed 10x, then
         100x.
     refine : bool
-        Output-feedback H-infinity designs (without pole region): after the design, solve the
-        LMI once more with the duality-gap tolerance 100x and the feasibility tolerance 10x
-        tighter (a solve that stalls short of them is accepted if it meets ``tolerance`` and
-        ``gap_tolerance``), and keep its controller if it passes verification with a lower
-        closed-loop norm. Only when the first solution's certificate is large (an optimum
-        approached, not attained), with an iteration limit of 3x the first solve's (see
-        ``nanoctl.synthesis._of``). Singular plants (rank-deficient D12 or D21, most of
-        COMPleib) have their optimum only approached as X or Y grow; there the solver stops
-        with a small reported gap while gamma still falls (measured: COMPleib NN11 0.0484
-        at gap 1e-7, 0.0443 at 1e-9; NN12 6.2977 and 6.2930), and pushing further often
-        breaks the reconstruction (DIS4, AC8), hence two candidates.
+        Output-feedback H-infinity designs (without pole region, Clarabel): solve first at
+        tighter tolerances (duality gap 100x and feasibility 10x below ``gap_tolerance`` and
+        ``tolerance``; a solve that stalls short of them is accepted if it meets the
+        requested ones) and keep that controller alone when it passes verification with its
+        norm at its bound; otherwise also run the design at the requested tolerances
+        (with the refinement solve of ``nanoctl.synthesis._of`` where that can differ) and
+        keep the better verified controller. Singular plants (rank-deficient D12 or D21,
+        most of COMPleib) have their optimum only approached as X or Y grow; there a solve
+        at the default gap stops while gamma still falls (measured: COMPleib NN11 0.0484 at
+        gap 1e-7, 0.0443 at 1e-9; NN12 6.2977 and 6.2930), and pushing further sometimes
+        breaks the reconstruction (DIS4, AC8), hence the fallback. False: the requested
+        tolerances only.
     """
 
     solver: str = "CLARABEL"

@@ -95,3 +95,41 @@ def test_refinement_lowers_the_norm_on_a_singular_plant_and_never_raises_it():
     print(f"NN12: {n0:.8g} without refinement, {n1:.8g} with")
     assert r1.verification.passed and n1 <= n0
     assert r1.details["refined"] == 1.0 and n1 < n0 * (1 - 1e-4)
+
+
+@pytest.mark.parametrize("name", ["AC7", "HE5", "NN12"])
+def test_watched_tolerances_say_where_the_default_solve_stops(name):
+    """Clarabel's iterates do not depend on its tolerances, only its stopping does: the
+    iteration at which a tight solve first meets the default tolerances (the termination
+    callback of ConicProblem.solve) is where the solve at the default tolerances stops when
+    it is solved, and never comes when that solve fails (measured: AC7 normalised stops on
+    insufficient progress at iteration 26 for both)."""
+    P, nmeas, ncon = compleib(name)
+    prob, _ = _sgc.hinf_conic(_npl(P, nmeas, ncon), MARGIN, COUPLING)
+    opts = SolverOptions()
+    tight = opts.clarabel_settings(refine=True)
+    tight["max_iter"] = 100
+    t = prob.solve(tight, almost_solved=True, watch=opts.clarabel_settings())
+    s = prob.solve(opts.clarabel_settings())
+    print(
+        f"{name}: tight {t.clarabel_status} at {t.iterations}, watched met at "
+        f"{t.watched_met_at}; default {s.clarabel_status} at {s.iterations}"
+    )
+    if s.clarabel_status == "Solved":
+        assert t.watched_met_at == s.iterations
+    else:
+        assert t.watched_met_at is None and t.clarabel_status != "Solved"
+
+
+@pytest.mark.parametrize("name", ["AC1", "AC5"])
+def test_tight_first_design_is_never_worse_than_the_default_tolerance_design(name):
+    """The design solves at the tight tolerances first and keeps that controller alone only
+    when its verified norm attains its bound; AC1 (optimum near 0) and AC5 have loose tight
+    bounds (measured: AC1 1.8e-7 tight against 1.4e-9; AC5 670.37 against 669.07), so the
+    default-tolerance design runs too and the better one is returned."""
+    P, nmeas, ncon = compleib(name)
+    r0 = hinf(P, nmeas, ncon, options=SolverOptions(refine=False))
+    r1 = hinf(P, nmeas, ncon)
+    n0, n1 = r0.verification.hinf_norm, r1.verification.hinf_norm
+    print(f"{name}: {n0:.8g} at the default tolerances, {n1:.8g} tight first")
+    assert r1.verification.passed and n1 <= n0 * (1 + 1e-9)
