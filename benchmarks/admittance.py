@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # single-threaded BLAS (shared 2 cores)
+
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,28 +108,31 @@ def main(argv: list[str] | None = None) -> int:
     from nanoctl.synthesis.admittance import design_admittance, load_admittance_controller
     from nanoctl.verification import verify_admittance
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     design = design_admittance(CONFIG)
-    t_design = time.perf_counter() - t0
+    t_design, c_design = time.perf_counter() - t0, time.process_time() - c0
     print(design)
     if not args.no_write:
         design.write(OUT)
         _, controller, _, _ = load_admittance_controller(OUT / "controller.json")
     else:
         controller = design.controller
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     ver = verify_admittance(design.config, controller, progress=True)
-    t_verify = time.perf_counter() - t1
+    t_verify, c_verify = time.perf_counter() - t1, time.process_time() - c1
     print(ver)
     total = t_design + t_verify
     print(
-        f"design {t_design:.2f} s + verify {t_verify:.2f} s = {total:.2f} s "
-        f"({len(ver.runs)} nonlinear runs); target < 120 s: {'met' if total < 120 else 'NOT met'}"
+        f"design {t_design:.2f} s + verify {t_verify:.2f} s = {total:.2f} s wall "
+        f"(CPU {c_design:.2f} + {c_verify:.2f} s; {len(ver.runs)} nonlinear runs); "
+        f"target < 120 s: {'met' if total < 120 else 'NOT met'}"
     )
     bench = {
         "design_s": t_design,
         "verify_s": t_verify,
         "total_s": total,
+        "design_cpu_s": c_design,
+        "verify_cpu_s": c_verify,
         "nonlinear_runs": len(ver.runs),
         "sim_wall_s": [r.wall_time_s for r in ver.runs],
         "machine": platform.platform(),

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import control
 import numpy as np
 import pytest
+from scipy.linalg import matrix_balance
 
 from nanoctl.errors import NanoctlValueError, SolverError
 from nanoctl.models.admittance import (
@@ -41,6 +43,8 @@ from nanoctl.synthesis.admittance import (
     port_passivity_bound,
     port_system,
 )
+from nanoctl.synthesis.admittance.force_path import _affine_port, synthesize_force_path
+from nanoctl.synthesis.admittance.port_bound import lifted_port_index
 
 CONFIG = Path(__file__).resolve().parents[1] / "analyses" / "admittance.toml"
 STIFF_LIGHT = UserParams(stiffness_n_per_m=2e4, damping_n_s_per_m=1.0, hand_mass_kg=0.05)
@@ -63,7 +67,18 @@ def soft_config(cfg):
         cfg,
         polytope=UserPolytope((1e2, 1e3), (1.0, 10.0), (0.05, 0.5), False),
         min_damping_ratio=0.05,
+        search_min_damping_ratio=0.05,
         n_interior=5,
+        force_path_taps=0,
+        port_passive_up_to_hz=100.0,
+        port_min_damping_n_s_per_m=math.nan,
+    )
+
+
+def servo_law(design):
+    """The design's law without its force path (the servo and the virtual model)."""
+    return law_from_servo(
+        design.servo.gain, design.config, design.law.virtual_damping_n_s_per_m, "lmi"
     )
 
 
@@ -109,12 +124,14 @@ def test_virtual_model_zoh_matches_python_control():
     assert np.allclose(Gam, d.B, rtol=1e-10, atol=1e-14)
 
 
-def test_rtws_block_is_the_difference_equation():
-    """Simulate the block with python-control and by the law's equations written out."""
+@pytest.mark.parametrize("taps", [(), (0.4, -0.3, 0.2)])
+def test_rtws_block_is_the_difference_equation(taps):
+    """Simulate the block with python-control and by the law's equations written out (with
+    and without a force FIR: F_cmd += sum_j taps_j F[k - j])."""
     p = ChainParams.default().replace(rtws={"sample_rate_hz": 2000.0})
     sensor = ForceSensorParams()
     gain = np.array([-7e5, 6e5, -0.2, -0.5, 8e4, 300.0])
-    law = AdmittanceLaw(0.3, 50.0, 5000.0, gain, 2000.0, "test")
+    law = AdmittanceLaw(0.3, 50.0, 5000.0, gain, 2000.0, "test", force_taps=np.array(taps))
     blk = admittance_rtws_ss(law, p, sensor)
     n = 60
     rng = np.random.default_rng(1)
@@ -127,9 +144,12 @@ def test_rtws_block_is_the_difference_equation():
 
     s_r = evm_mechanical(p.evm).rtws_volts_per_newton / p.scale.force_scale
     x_prev, f_prev, xv = 0.0, 0.0, np.zeros(2)
+    forces: list[float] = []
     for k in range(n):
         x, F, xme = y[0, k] / c_lvd, y[1, k] / sensor.gain_v_per_n, y[2, k] * g_me
         f_cmd = gain @ np.array([x, x_prev, F, f_prev, xv[0], xv[1]])
+        f_cmd += sum(c * forces[-j] for j, c in enumerate(taps, start=1) if j <= len(forces))
+        forces.append(F)
         assert resp.outputs[0, k] == pytest.approx(
             f_cmd / p.ffgd.force_per_volt_n_per_v, rel=1e-9, abs=1e-12
         )
@@ -143,6 +163,11 @@ def test_law_round_trip_and_bad_input():
     law = AdmittanceLaw(0.3, 50.0, 5000.0, np.arange(6.0) * 1.1, 2000.0, "x")
     back = AdmittanceLaw.from_dict(json.loads(json.dumps(law.to_dict())))
     assert back == law and np.array_equal(back.gain, law.gain)
+    fir = dataclasses.replace(law, force_taps=np.array([0.5, -0.25]))
+    back = AdmittanceLaw.from_dict(json.loads(json.dumps(fir.to_dict())))
+    assert back == fir and np.array_equal(back.force_taps, fir.force_taps) and back != law
+    with pytest.raises(NanoctlValueError, match="force_taps"):
+        AdmittanceLaw(0.3, 50.0, 5000.0, np.zeros(6), 2000.0, force_taps=[np.nan])
     with pytest.raises(NanoctlValueError, match="gain"):
         AdmittanceLaw(0.3, 50.0, 5000.0, [1.0, 2.0], 2000.0)
     with pytest.raises(NanoctlValueError, match="virtual_mass_kg"):
@@ -189,6 +214,7 @@ def test_design_meets_targets_everywhere(design, cfg):
         if u.label != "free device":
             assert u.tracking_bandwidth_hz >= cfg.tracking_bandwidth_hz
     assert ev.port.passive_up_to_hz >= cfg.port_passive_up_to_hz
+    assert ev.target("port_passivity_certified").met
 
 
 def test_design_poles_by_python_control(design, cfg):
@@ -248,34 +274,92 @@ def test_port_bound_wall_servo_colgate_schenkel(cfg):
         assert bd.max_passive_nyquist_stiffness_n_per_m == pytest.approx(2 * b / T, rel=1e-12)
 
 
-def test_port_bound_of_the_design_by_definition(design, cfg):
-    """Why the default port is not passive up to Nyquist: the servo fails Colgate and
-    Schenkel at Nyquist (T H(-1) / 2 > b), and the linear-programme certificate is a
-    weighted mean of Re Y that no force gain k_f moves, re-evaluated here with
-    python-control's own frequency response at three k_f."""
+def test_port_bound_of_the_servo_by_definition(design, cfg):
+    """Why the servo needs a dynamic force path: it fails Colgate and Schenkel at Nyquist
+    (T H(-1) / 2 > b), and the linear-programme certificate is a weighted mean of Re Y that
+    no static force gain k_f moves, re-evaluated here with python-control's own frequency
+    response at three k_f."""
     bd, T = design.port_bound, cfg.dt_s
-    g = design.law.gain
+    law0 = servo_law(design)
+    g = law0.gain
     h_nyq = -(g[0] - g[1]) / (1.0 + g[3])  # H(-1) of -(g_x z + g_xp) / (z - g_u), by hand
     assert bd.servo_nyquist_stiffness_n_per_m == pytest.approx(h_nyq, rel=1e-12)
     assert bd.servo_required_damping_n_s_per_m >= T * h_nyq / 2 * (1 - 1e-9)
     assert T * h_nyq / 2 > 100 * _device_damping(cfg) and not bd.servo_passive
     assert bd.best_min_re_admittance_m_per_s_per_n < 0 and not bd.passive_by_force_gain
-    # k_f = 0 (the design) is one candidate: its min Re Y cannot beat the optimum
-    assert design.evaluation.port.min_re_admittance_m_per_s_per_n <= (
-        bd.best_min_re_admittance_m_per_s_per_n * (1 - 1e-6)
+    # k_f = 0 (the servo law) is one candidate: its min Re Y cannot beat the optimum
+    pm = evaluate_admittance(law0, cfg, users=[]).port
+    assert pm.min_re_admittance_m_per_s_per_n <= bd.best_min_re_admittance_m_per_s_per_n * (
+        1 - 1e-6
     )
+    assert pm.is_passive is False  # a frequency witness, not "unknown"
     assert sum(bd.certificate_weights) == pytest.approx(1.0)
     for kf in (-1.0, 0.0, 2.0):
         gain = np.array(g)
         gain[2] = kf
-        law = dataclasses.replace(design.law, gain=gain)
+        law = dataclasses.replace(law0, gain=gain)
         G = port_system(admittance_rtws_ss(law, cfg.params, cfg.sensor), cfg)
         mean = sum(
             w * complex(G(np.exp(2j * np.pi * f * T))).real
             for f, w in zip(bd.certificate_frequencies_hz, bd.certificate_weights, strict=True)
         )
         assert mean == pytest.approx(bd.best_min_re_admittance_m_per_s_per_n, rel=1e-6)
-    assert "Why the port target is band-limited" in design.summary_markdown()
+    assert "Why the position servo needs a dynamic force path" in design.summary_markdown()
+
+
+def test_force_path_is_affine_in_the_taps(design, cfg):
+    """Y(c) = Y_0 + S sum_j c_j z^-j (the programme's model) equals the port of the law
+    built with those taps (python-control's frequency response of port_system)."""
+    law0 = servo_law(design)
+    f = np.array([3.0, 170.0, 640.0, 999.0])
+    y0, M = _affine_port(law0, cfg, f, 5)
+    c = np.array([0.7, -0.4, 0.25, 0.1, -0.05])
+    gain = law0.gain.copy()
+    gain[2] = c[0]
+    law = dataclasses.replace(law0, gain=gain, force_taps=c[1:])
+    G = port_system(admittance_rtws_ss(law, cfg.params, cfg.sensor), cfg)
+    got = np.array([complex(G(np.exp(2j * np.pi * fz * cfg.dt_s))) for fz in f])
+    np.testing.assert_allclose(got, y0 + M @ c, rtol=1e-9)
+
+
+def test_design_port_is_passive_to_nyquist(design, cfg):
+    """The default port is passive over the whole band 0 to Nyquist with a KYP certificate,
+    checked independently: python-control's frequency response on 20 001 uniform
+    frequencies (Nyquist included) has Re Y >= 0 and Re(1/Y) >= the certified rho; and rho
+    is where passivity flips (the loop transform Y / (1 - r Y) is certified passive at the
+    certified rho, and has a negative Re at the reported frequency at 1.01 rho)."""
+    p = design.evaluation.port
+    assert p.is_passive is True and p.passive_up_to_hz == 0.5 / cfg.dt_s
+    assert p.rho_certified_n_s_per_m >= cfg.port_min_damping_n_s_per_m
+    assert "KYP certificate" in p.passivity_status
+    assert abs(p.nu_m_per_s_per_n) < 1e-12  # 0: Y(1) = 0, the coupling spring holds
+    G = port_system(design.controller, cfg)
+    f = np.linspace(0.0, 0.5 / cfg.dt_s, 20001)[1:]
+    y = np.array(G.frequency_response(2 * np.pi * f).complex).ravel()
+    assert np.min(y.real) >= 0.0
+    assert np.min((1.0 / y).real) >= p.rho_certified_n_s_per_m
+    assert np.min((1.0 / y).real) == pytest.approx(p.rho_n_s_per_m, rel=1e-4)
+    # at the reported frequency, on the balanced realisation (scipy's matrix_balance; the
+    # raw one has a resolvent condition number near 2e12, where python-control's evaluation
+    # is off by 3.5e-5 relative)
+    Ab, (sc, _) = matrix_balance(np.asarray(G.A), permute=False, separate=True)
+    zw = np.exp(2j * np.pi * p.rho_frequency_hz * cfg.dt_s)
+    xw = np.linalg.solve(zw * np.eye(Ab.shape[0]) - Ab, np.asarray(G.B)[:, 0] / sc)
+    yw = complex((np.asarray(G.C)[0] * sc) @ xw + np.asarray(G.D)[0, 0])
+    assert (1.0 / yw).real == pytest.approx(p.rho_n_s_per_m, rel=1e-8)
+    above = control.feedback(G, 1.01 * p.rho_n_s_per_m, sign=1)
+    ya = complex(above(np.exp(2j * np.pi * p.rho_frequency_hz * cfg.dt_s)))
+    assert ya.real < 0
+    assert design.force_path is not None and design.force_path.status == "optimal"
+    assert design.force_path.taps.size == cfg.force_path_taps
+    # the baseline is not passive, by a frequency witness
+    assert design.baseline_evaluation.port.is_passive is False
+
+
+def test_force_path_infeasible_fails_loudly(design, cfg):
+    bad = dataclasses.replace(cfg, force_path_port_damping_n_s_per_m=1e4)
+    with pytest.raises(SolverError, match="infeasible"):
+        synthesize_force_path(servo_law(design), bad)
 
 
 def test_baseline_side_by_side(design):
@@ -341,9 +425,10 @@ def test_committed_design_is_current(design):
     summary's timings are not compared)."""
     committed = CONFIG.parents[1] / "reports" / "admittance"
     assert design.controller_json("design") + "\n" == (committed / "controller.json").read_text()
-    assert design.controller_json("baseline") + "\n" == (
-        committed / "baseline_controller.json"
-    ).read_text()
+    assert (
+        design.controller_json("baseline") + "\n"
+        == (committed / "baseline_controller.json").read_text()
+    )
     now = json.loads(json.dumps(design.to_dict(), default=str))
     old = json.loads((committed / "summary.json").read_text())
 
@@ -356,3 +441,20 @@ def test_committed_design_is_current(design):
     assert a and set(a) == set(b)
     for k in a:
         assert a[k] == pytest.approx(b[k], rel=1e-6), k
+
+
+def test_lifted_port_reduces_to_the_held_force_port(design, cfg):
+    """With one sub-interval the lifted port is the held-force port (its min Re Y, computed
+    by a separate assembly, equals the evaluation's: baseline 1e-4 relative, the design's
+    ~1e-10 at DC to 1e-12 absolute); with 8 the design reports its index for forces varying
+    within a sample."""
+    for law, ev in (
+        (design.law, design.evaluation),
+        (design.baseline_law, design.baseline_evaluation),
+    ):
+        one = lifted_port_index(law, cfg, 1)
+        want = ev.port.min_re_admittance_m_per_s_per_n
+        assert one.nu_m_per_s_per_n == pytest.approx(want, rel=1e-4, abs=1e-12)
+    assert design.lifted_port is not None and design.lifted_port.n_substeps == 8
+    assert design.lifted_port.nu_m_per_s_per_n < 0  # stated in the summary, not hidden
+    assert "Forces varying within a sample" in design.summary_markdown()

@@ -255,7 +255,11 @@ def test_soft_user_design_is_caught_on_the_stiff_user(cfg, lmi_law):
         cfg,
         polytope=UserPolytope((1e2, 1e3), (1.0, 10.0), (0.05, 0.5), False),
         min_damping_ratio=0.05,
+        search_min_damping_ratio=0.05,
         n_interior=5,
+        force_path_taps=0,
+        port_passive_up_to_hz=100.0,
+        port_min_damping_n_s_per_m=math.nan,
     )
     soft = design_admittance(soft_cfg)
     sc = _short_withdrawal()

@@ -17,7 +17,8 @@ module builds that chain from the existing blocks without changing the interconn
   Hannaford 1999); the coupling force is sent to the EVM; the local position loop is a
   state feedback ``F_cmd = K xi`` on ``xi = [x, x_prev, F, F_cmd_prev, x_v, v_v]``
   (position, previous position, measured force, previous command, virtual position and
-  velocity), ``u_ffgd = F_cmd / (force per volt)``.
+  velocity) plus an optional FIR on the measured force history
+  (:attr:`AdmittanceLaw.force_taps`), ``u_ffgd = F_cmd / (force per volt)``.
 
 The names ``y_lvdt`` and ``u_ffgd`` are kept, so the chain's stroke limit (on the sampled
 ``y_lvdt``) and voltage limit (on the held ``u_ffgd``) act in admittance mode too.
@@ -32,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import control
@@ -252,6 +253,10 @@ class AdmittanceLaw:
         Rate of the RTWS and of the local loop (Hz).
     method : str
         How the gain was obtained ("lmi", "pd_baseline", ...).
+    force_taps : numpy.ndarray, shape (n,)
+        Gains (N/N) on the measured force of the n previous samples, ``F[k-1], ...,
+        F[k-n]``: with ``gain[2]`` on ``F[k]`` they make an FIR filter on the measured force
+        added to the command (empty: no force history).
     """
 
     virtual_mass_kg: float
@@ -260,6 +265,7 @@ class AdmittanceLaw:
     gain: np.ndarray
     sample_rate_hz: float
     method: str = ""
+    force_taps: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         g = np.array(self.gain, dtype=float).reshape(-1)
@@ -270,6 +276,13 @@ class AdmittanceLaw:
             )
         g.setflags(write=False)
         object.__setattr__(self, "gain", g)
+        taps = np.array(self.force_taps, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(taps)):
+            raise NanoctlValueError(
+                f"AdmittanceLaw.force_taps = {self.force_taps!r}: expected finite numbers (N/N)"
+            )
+        taps.setflags(write=False)
+        object.__setattr__(self, "force_taps", taps)
         virtual_model_zoh(
             self.virtual_mass_kg,
             self.virtual_damping_n_s_per_m,
@@ -288,7 +301,7 @@ class AdmittanceLaw:
         return self.to_dict() == other.to_dict()
 
     def __hash__(self) -> int:
-        return hash((*self.gain.tolist(), self.virtual_mass_kg))
+        return hash((*self.gain.tolist(), *self.force_taps.tolist(), self.virtual_mass_kg))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready mapping (floats exact through Python's repr)."""
@@ -300,6 +313,7 @@ class AdmittanceLaw:
             "gain_names": list(STATE_NAMES),
             "sample_rate_hz": float(self.sample_rate_hz),
             "method": self.method,
+            "force_taps": [float(v) for v in self.force_taps],
         }
 
     @classmethod
@@ -315,14 +329,24 @@ class AdmittanceLaw:
         for k in keys:
             if k not in data:
                 raise NanoctlValueError(f"admittance law: missing key {k!r}")
-        return cls(**{k: data[k] for k in keys}, method=str(data.get("method", "")))
+        return cls(
+            **{k: data[k] for k in keys},
+            method=str(data.get("method", "")),
+            force_taps=np.asarray(data.get("force_taps", []), dtype=float),
+        )
 
     def __str__(self) -> str:
         g = ", ".join(f"{n} {v:.6g}" for n, v in zip(STATE_NAMES, self.gain, strict=True))
+        taps = ""
+        if self.force_taps.size:
+            taps = (
+                f"; force FIR of {self.force_taps.size + 1} taps (sum "
+                f"{float(self.gain[2] + self.force_taps.sum()):.4g})"
+            )
         return (
             f"admittance law ({self.method or 'unnamed'}) at {self.sample_rate_hz:g} Hz: "
             f"M_v {self.virtual_mass_kg:.4g} kg, B_v {self.virtual_damping_n_s_per_m:.4g} "
-            f"N s/m, K_c {self.coupling_stiffness_n_per_m:.4g} N/m; gain [{g}]"
+            f"N s/m, K_c {self.coupling_stiffness_n_per_m:.4g} N/m; gain [{g}]{taps}"
         )
 
 
@@ -358,7 +382,8 @@ def admittance_rtws_ss(
     control.StateSpace
         Discrete, dt = 1 / sample_rate_hz, named ``"rtws"``; inputs
         ``["y_lvdt", "y_force", "v_me"]`` (V), outputs ``["u_ffgd", "u_rtws"]`` (V), states
-        ``["x_prev", "F_cmd_prev", "x_v", "v_v"]`` (m, N, m, m/s).
+        ``["x_prev", "F_cmd_prev", "x_v", "v_v", "F_1", ..., "F_n"]`` (m, N, m, m/s, then
+        the n = ``law.force_taps.size`` previous measured forces in N).
 
     Raises
     ------
@@ -380,27 +405,35 @@ def admittance_rtws_ss(
         law.virtual_mass_kg, law.virtual_damping_n_s_per_m, law.coupling_stiffness_n_per_m, law.dt_s
     )
     k_c = law.coupling_stiffness_n_per_m
+    nt = law.force_taps.size
+    nz = 4 + nt
     # physical inputs s = [x, F, x_me] = diag(g_x, g_f, g_me) [y_lvdt, y_force, v_me]
     S = np.diag([g_x, g_f, g_me])
-    # xi = Ez z + Es s, z = [x_prev, F_cmd_prev, x_v, v_v]
-    Ez = np.zeros((6, 4))
-    Es = np.zeros((6, 3))
+    # xi = Ez z + Es s, z = [x_prev, F_cmd_prev, x_v, v_v, F_1, ..., F_nt] (F_j = F[k-j])
+    Ez = np.zeros((6 + nt, nz))
+    Es = np.zeros((6 + nt, 3))
     Es[0, 0] = 1.0
     Ez[1, 0] = 1.0
     Es[2, 1] = 1.0
     Ez[3, 1] = 1.0
     Ez[4, 2] = 1.0
     Ez[5, 3] = 1.0
-    k = law.gain.reshape(1, 6)
-    A = np.zeros((4, 4))
-    Bs = np.zeros((4, 3))
+    Ez[6:, 4:] = np.eye(nt)
+    k = np.concatenate([law.gain, law.force_taps]).reshape(1, 6 + nt)
+    A = np.zeros((nz, nz))
+    Bs = np.zeros((nz, 3))
     Bs[0, 0] = 1.0  # x_prev <- x
     A[1] = (k @ Ez)[0]  # F_cmd_prev <- F_cmd
     Bs[1] = (k @ Es)[0]
-    A[2:, 2:] = Phi
-    Bs[2:, 1] = Gam[:, 0]
-    Bs[2:, 2] = Gam[:, 1]
-    C = np.vstack([g_u * (k @ Ez), g_r * k_c * np.array([[0.0, 0.0, 1.0, 0.0]])])
+    A[2:4, 2:4] = Phi
+    Bs[2:4, 1] = Gam[:, 0]
+    Bs[2:4, 2] = Gam[:, 1]
+    if nt:
+        Bs[4, 1] = 1.0  # F_1 <- F
+        A[5:, 4:-1] = np.eye(nt - 1)  # F_j <- F_{j-1}
+    e_xv = np.zeros((1, nz))
+    e_xv[0, 2] = 1.0
+    C = np.vstack([g_u * (k @ Ez), g_r * k_c * e_xv])
     Ds = np.vstack([g_u * (k @ Es), g_r * k_c * np.array([[0.0, 0.0, -1.0]])])
     return control.ss(
         A,
@@ -408,7 +441,7 @@ def admittance_rtws_ss(
         C,
         Ds @ S,
         dt=law.dt_s,
-        states=["x_prev", "F_cmd_prev", "x_v", "v_v"],
+        states=["x_prev", "F_cmd_prev", "x_v", "v_v", *(f"F_{j + 1}" for j in range(nt))],
         inputs=["y_lvdt", "y_force", "v_me"],
         outputs=["u_ffgd", "u_rtws"],
         name="rtws",

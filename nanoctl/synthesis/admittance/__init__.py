@@ -5,12 +5,13 @@ Structure (see :mod:`nanoctl.models.admittance`): the RTWS runs a virtual mass M
 damping B_v, driven by the measured hand force and tied to the EVM by a coupling spring K_c;
 the device is servoed to the virtual position by the state feedback
 
-    F_cmd = k_e (x - x_v) + k_d ((x - x_prev) / T - v_v) + k_f F + k_u F_cmd_prev
+    F_cmd = k_e (x - x_v) + k_d ((x - x_prev) / T - v_v) + k_u F_cmd_prev
+            + sum_j c_j F[k - j]            (j = 0 .. n - 1: an FIR on the measured force)
 
 at the RTWS rate (T the sample period, F the measured force, F_cmd_prev the previous
 command), ``u_ffgd = F_cmd / (force per volt)``.
 
-Design, in three steps:
+Design, in four steps:
 
 1. **Local loop by LMIs.** The design model is the FFGD with the hand and the force sensor,
    the coil current residualised (its 32 000 1/s pole is far above the 2 kHz loop: the
@@ -37,8 +38,17 @@ Design, in three steps:
    every vertex and at the free device, and the device seen from the user's port is
    passive up to the required frequency; times the margin when that is still feasible
    (too much damping fails too: the softest hand drags the damper, decay k / B_v).
-3. **Evaluation** of the result and of the baseline with the same metrics at the vertices,
-   the free device and random interior users.
+3. **Force path** (:func:`synthesize_force_path`, when ``[force_path] n_taps`` > 0): the
+   position servo alone cannot make the port passive (Colgate and Schenkel, below), so an
+   FIR on the measured force is added: the smallest one (least squares) for which the
+   port shows the hand a damping Re(1/Y) >= rho_0 on a dense grid from 0 to Nyquist and the
+   transparency holds; Y is affine in the taps, so this is a second-order cone programme.
+   The virtual damping of step 2 is then chosen with ``virtual.search_min_damping_ratio``
+   on the servo alone; the force path costs damping (the force loop through a heavily damped
+   light hand), which the ``min_damping_ratio`` target of the analysis file states.
+4. **Evaluation** of the result and of the baseline with the same metrics at the vertices,
+   the free device and random interior users; the port certified (KYP LMI on Y and on the
+   loop transform Y / (1 - rho_c Y), level-set test for nu, dense grid refined at minima).
 
 Metrics (linear; per user the worst of two limits of the nano side: rigid, ``v_me`` = 0,
 the stiffest environment the virtual mass can meet, as in contact; and free, the EVM
@@ -47,9 +57,11 @@ following the virtual mass, as in free space; the port with the rigid nano side)
 - decay rate ``-ln(max |z|) / T`` (1/s) and minimum damping ratio of ``s = ln(z) / T``;
 - port passivity: the map from the hand force on the handle (held over each sample) to the
   mean handle velocity over the sample, ``(x[n+1] - x[n]) / T``, whose product with the
-  force is exactly the energy entering the device for piecewise-constant forces; its
-  output-feedback index rho (N s/m, the least damping the device shows the hand) and
-  input-feedforward index nu ((m/s)/N);
+  force times T is exactly the energy entering the device in the sample for
+  piecewise-constant forces (for forces varying within a sample it is an approximation);
+  its output-feedback index rho = min Re(1/Y) (N s/m, the least damping the device shows
+  the hand) with a KYP-certified lower bound, and input-feedforward index nu = min Re Y
+  ((m/s)/N, 0 at best: Y(1) = 0);
 - tracking bandwidth: the lowest frequency where the device position departs from the
   virtual position by more than 3 dB (ratio of their responses to the user's reference);
 - transparency: ``max |Z_dev / Z_v - 1|`` over a band, Z_dev the impedance of that port map,
@@ -63,7 +75,8 @@ Modules: :mod:`~nanoctl.synthesis.admittance.config` (the analysis file, the use
 evaluation), :mod:`~nanoctl.synthesis.admittance.servo` (the local-loop LMI),
 :mod:`~nanoctl.synthesis.admittance.baseline` (the classical design) and
 :mod:`~nanoctl.synthesis.admittance.design` (the damping search, the design result and its
-controller file), :mod:`~nanoctl.synthesis.admittance.port_bound` (why the port is not
+controller file), :mod:`~nanoctl.synthesis.admittance.force_path` (the force-path
+programme), :mod:`~nanoctl.synthesis.admittance.port_bound` (why the port is not
 passive up to Nyquist: Colgate and Schenkel's bound on the servo, and the best any force
 gain can do).
 """
@@ -79,6 +92,10 @@ from nanoctl.synthesis.admittance.design import AdmittanceDesign as AdmittanceDe
 from nanoctl.synthesis.admittance.design import design_admittance as design_admittance
 from nanoctl.synthesis.admittance.design import (
     load_admittance_controller as load_admittance_controller,
+)
+from nanoctl.synthesis.admittance.force_path import ForcePathDesign as ForcePathDesign
+from nanoctl.synthesis.admittance.force_path import (
+    synthesize_force_path as synthesize_force_path,
 )
 from nanoctl.synthesis.admittance.metrics import AdmittanceEvaluation as AdmittanceEvaluation
 from nanoctl.synthesis.admittance.metrics import PortMetrics as PortMetrics
@@ -97,6 +114,7 @@ __all__ = [
     "AdmittanceConfigError",
     "AdmittanceDesign",
     "AdmittanceEvaluation",
+    "ForcePathDesign",
     "PortMetrics",
     "PortPassivityBound",
     "ServoDesign",
@@ -112,4 +130,5 @@ __all__ = [
     "pd_baseline",
     "port_passivity_bound",
     "port_system",
+    "synthesize_force_path",
 ]

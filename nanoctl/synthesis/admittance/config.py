@@ -134,6 +134,10 @@ class AdmittanceConfig:
         Range of the virtual damping B_v searched (N s/m).
     damping_margin : float
         Factor applied to the smallest B_v that meets the targets (>= 1).
+    search_min_damping_ratio : float
+        Damping ratio the coupled loop must reach with the position servo alone (before the
+        force path) for a virtual damping to be accepted by the search (default: the
+        target ``min_damping_ratio``).
     servo_decay_rate_1_per_s, servo_min_damping_ratio : float
         Pole region of the local-loop LMI.
     tracking_weight, effort_weight_per_n : float
@@ -142,6 +146,17 @@ class AdmittanceConfig:
         Targets of the coupled loop.
     port_passive_up_to_hz : float
         The port must be passive (Re Y >= 0) at least up to this frequency (Hz).
+    port_min_damping_n_s_per_m : float
+        Target on the certified output-feedback index of the port (N s/m): the least
+        damping Re(1/Y) the device shows the hand over the whole band up to Nyquist, with a
+        KYP certificate (nan: no such target).
+    force_path_taps : int
+        Length of the FIR filter on the measured force synthesised for port passivity (0:
+        no force path, the law keeps the servo's static force gain).
+    force_path_port_damping_n_s_per_m : float
+        The port damping the force-path programme imposes on its frequency grid (N s/m).
+    force_path_n_frequencies : int
+        Uniform grid of that programme, 0 to Nyquist.
     tracking_bandwidth_hz : float
     transparency_band_hz : (float, float)
     transparency_error_max : float
@@ -166,6 +181,7 @@ class AdmittanceConfig:
     coupling_stiffness_n_per_m: float = 5000.0
     damping_range_n_s_per_m: tuple[float, float] = (1.0, 1000.0)
     damping_margin: float = 1.2
+    search_min_damping_ratio: float = math.nan
     servo_decay_rate_1_per_s: float = 20.0
     servo_min_damping_ratio: float = 0.3
     tracking_weight: float = 1.0
@@ -173,6 +189,10 @@ class AdmittanceConfig:
     decay_rate_1_per_s: float = 0.05
     min_damping_ratio: float = 0.2
     port_passive_up_to_hz: float = 100.0
+    port_min_damping_n_s_per_m: float = math.nan
+    force_path_taps: int = 0
+    force_path_port_damping_n_s_per_m: float = 0.5
+    force_path_n_frequencies: int = 3000
     tracking_bandwidth_hz: float = 10.0
     transparency_band_hz: tuple[float, float] = (0.1, 5.0)
     transparency_error_max: float = 0.25
@@ -214,17 +234,20 @@ _TABLES = {
         "coupling_stiffness_n_per_m",
         "damping_range_n_s_per_m",
         "damping_margin",
+        "search_min_damping_ratio",
     },
     "servo": {"decay_rate_1_per_s", "min_damping_ratio", "tracking_weight", "effort_weight_per_n"},
     "targets": {
         "decay_rate_1_per_s",
         "min_damping_ratio",
         "port_passive_up_to_hz",
+        "port_min_damping_n_s_per_m",
         "tracking_bandwidth_hz",
         "transparency_band_hz",
         "transparency_error_max",
     },
     "baseline": {"bandwidth_divisor"},
+    "force_path": {"n_taps", "port_damping_n_s_per_m", "n_frequencies"},
     "verification": None,
     "solver": None,
 }
@@ -287,8 +310,20 @@ def config_from_dict(data: Mapping[str, Any], source: str = "") -> AdmittanceCon
         include_free_device=free,
     )
     vt, sv, tg = _table(data, "virtual"), _table(data, "servo"), _table(data, "targets")
-    bl = _table(data, "baseline")
+    bl, fp = _table(data, "baseline"), _table(data, "force_path")
     ints = {}
+    for key, attr in (("n_taps", "force_path_taps"), ("n_frequencies", "force_path_n_frequencies")):
+        v = fp.get(key, getattr(d, attr))
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise AdmittanceConfigError(
+                f"force_path.{key} = {v!r}: expected a non-negative integer"
+            )
+        ints[attr] = v
+    if 0 < ints["force_path_n_frequencies"] < 100:
+        raise AdmittanceConfigError(
+            f"force_path.n_frequencies = {ints['force_path_n_frequencies']!r}: expected at "
+            "least 100 frequencies"
+        )
     for key in ("n_interior", "seed"):
         v = top.get(key, getattr(d, key))
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -341,6 +376,14 @@ def config_from_dict(data: Mapping[str, Any], source: str = "") -> AdmittanceCon
             "N s/m",
         ),
         damping_margin=num(vt, "virtual", "damping_margin", "damping_margin", "-"),
+        search_min_damping_ratio=_num(
+            "virtual.search_min_damping_ratio",
+            vt.get(
+                "search_min_damping_ratio",
+                tg.get("min_damping_ratio", d.min_damping_ratio),
+            ),
+            "-",
+        ),
         servo_decay_rate_1_per_s=num(
             sv, "servo", "decay_rate_1_per_s", "servo_decay_rate_1_per_s", "1/s"
         ),
@@ -358,6 +401,24 @@ def config_from_dict(data: Mapping[str, Any], source: str = "") -> AdmittanceCon
             "port_passive_up_to_hz",
             "Hz",
         ),
+        port_min_damping_n_s_per_m=(
+            _num(
+                "targets.port_min_damping_n_s_per_m",
+                tg["port_min_damping_n_s_per_m"],
+                "N s/m",
+            )
+            if "port_min_damping_n_s_per_m" in tg
+            else math.nan
+        ),
+        force_path_taps=ints["force_path_taps"],
+        force_path_port_damping_n_s_per_m=num(
+            fp,
+            "force_path",
+            "port_damping_n_s_per_m",
+            "force_path_port_damping_n_s_per_m",
+            "N s/m",
+        ),
+        force_path_n_frequencies=ints["force_path_n_frequencies"],
         tracking_bandwidth_hz=num(
             tg, "targets", "tracking_bandwidth_hz", "tracking_bandwidth_hz", "Hz"
         ),
@@ -376,6 +437,7 @@ def config_from_dict(data: Mapping[str, Any], source: str = "") -> AdmittanceCon
     for key, v in (
         ("servo.min_damping_ratio", cfg.servo_min_damping_ratio),
         ("targets.min_damping_ratio", cfg.min_damping_ratio),
+        ("virtual.search_min_damping_ratio", cfg.search_min_damping_ratio),
     ):
         if not 0 < v < 1:
             raise AdmittanceConfigError(f"{key} = {v!r}: expected a damping ratio in (0, 1)")
@@ -397,7 +459,8 @@ def load_admittance_config(path: str | os.PathLike[str]) -> AdmittanceConfig:
     Tables: ``[admittance]`` (name, n_interior, seed, scenarios), ``[params]`` (chain
     parameter overrides, as in :func:`nanoctl.load_params`), ``[force_sensor]``
     (:class:`~nanoctl.models.admittance.ForceSensorParams` fields), ``[polytope]``,
-    ``[virtual]``, ``[servo]``, ``[targets]``, ``[baseline]``, ``[verification]`` (criteria,
+    ``[virtual]``, ``[servo]``, ``[targets]``, ``[baseline]``, ``[force_path]`` (n_taps,
+    port_damping_n_s_per_m, n_frequencies), ``[verification]`` (criteria,
     see :class:`nanoctl.verification.VerificationCriteria`) and ``[solver]``
     (:class:`~nanoctl.synthesis.lmi.SolverOptions`). Absent keys keep the defaults of
     :class:`AdmittanceConfig`.

@@ -4,6 +4,7 @@ the coupled loop, the result with its side-by-side baseline, and the controller 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -21,12 +22,18 @@ from nanoctl.models.admittance import AdmittanceLaw, ForceSensorParams, admittan
 from nanoctl.params import ChainParams
 from nanoctl.synthesis.admittance.baseline import pd_baseline
 from nanoctl.synthesis.admittance.config import AdmittanceConfig, _as_config
+from nanoctl.synthesis.admittance.force_path import ForcePathDesign, synthesize_force_path
 from nanoctl.synthesis.admittance.metrics import (
     AdmittanceEvaluation,
     _port_metrics,
     evaluate_admittance,
 )
-from nanoctl.synthesis.admittance.port_bound import PortPassivityBound, port_passivity_bound
+from nanoctl.synthesis.admittance.port_bound import (
+    LiftedPortIndex,
+    PortPassivityBound,
+    lifted_port_index,
+    port_passivity_bound,
+)
 from nanoctl.synthesis.admittance.servo import ServoDesign, law_from_servo, lmi_servo
 from nanoctl.synthesis.result import controller_from_json, controller_to_json
 
@@ -37,11 +44,17 @@ _CONTROLLER_FORMAT = "nanoctl.admittance_controller"
 
 
 def _meets(law: AdmittanceLaw, cfg: AdmittanceConfig) -> bool:
+    """The search's test of a servo law: stability, decay and ``search_min_damping_ratio``
+    at the design points, and (without a force path to follow) the band-limited port."""
     users = [(f"vertex {i}", u) for i, u in enumerate(cfg.polytope.design_points())]
     ev = evaluate_admittance(law, cfg, users=users, port=False)
-    ok = all(ev.target(n).met for n in ("stability", "decay_rate", "min_damping_ratio"))
+    ok = all(ev.target(n).met for n in ("stability", "decay_rate")) and (
+        ev.target("min_damping_ratio").achieved >= cfg.search_min_damping_ratio
+    )
     if not ok:
         return False
+    if cfg.force_path_taps > 0:
+        return True
     ctrl = admittance_rtws_ss(law, cfg.params, cfg.sensor)
     pm = _port_metrics(law, ctrl, cfg, indices=False)
     return pm.passive_up_to_hz >= cfg.port_passive_up_to_hz
@@ -66,8 +79,13 @@ class AdmittanceDesign:
         The virtual dampings tried (N s/m) and whether they met the targets.
     design_time_s : float
     port_bound, baseline_port_bound : PortPassivityBound or None
-        Why each port is not passive up to Nyquist
-        (:func:`~nanoctl.synthesis.admittance.port_passivity_bound`).
+        Why the position servo of each law (without its force path) is not passive up to
+        Nyquist (:func:`~nanoctl.synthesis.admittance.port_passivity_bound`).
+    force_path : ForcePathDesign or None
+        The FIR force path of the design (None: the servo law is the design).
+    lifted_port, baseline_lifted_port : LiftedPortIndex or None
+        The port of each law for hand forces varying within a sample (force held on 8
+        sub-intervals, :func:`~nanoctl.synthesis.admittance.port_bound.lifted_port_index`).
     """
 
     config: AdmittanceConfig
@@ -82,6 +100,9 @@ class AdmittanceDesign:
     design_time_s: float
     port_bound: PortPassivityBound | None = None
     baseline_port_bound: PortPassivityBound | None = None
+    force_path: ForcePathDesign | None = None
+    lifted_port: LiftedPortIndex | None = None
+    baseline_lifted_port: LiftedPortIndex | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary: configuration, both laws, servo LMI, both evaluations."""
@@ -94,11 +115,14 @@ class AdmittanceDesign:
                 "damping_search": [[b, ok] for b, ok in self.damping_search],
                 "evaluation": self.evaluation.to_dict(),
                 "port_passivity_bound": _bound_dict(self.port_bound),
+                "force_path": None if self.force_path is None else self.force_path.to_dict(),
+                "lifted_port": _bound_dict(self.lifted_port),
             },
             "baseline": {
                 "law": self.baseline_law.to_dict(),
                 "evaluation": self.baseline_evaluation.to_dict(),
                 "port_passivity_bound": _bound_dict(self.baseline_port_bound),
+                "lifted_port": _bound_dict(self.baseline_lifted_port),
             },
             "design_time_s": self.design_time_s,
         }
@@ -132,6 +156,7 @@ class AdmittanceDesign:
         ``summary.md`` into ``out_dir`` atomically (a temporary directory renamed into
         place; an existing ``out_dir`` is replaced, its other files carried over). Returns
         the directory."""
+
         def fill(tmp: Path) -> None:
             (tmp / "controller.json").write_text(self.controller_json("design") + "\n")
             (tmp / "baseline_controller.json").write_text(self.controller_json("baseline") + "\n")
@@ -160,12 +185,12 @@ def _json_default(o: object) -> object:
     return str(o)
 
 
-def _bound_dict(b: PortPassivityBound | None) -> dict[str, Any] | None:
+def _bound_dict(b: PortPassivityBound | LiftedPortIndex | None) -> dict[str, Any] | None:
     return None if b is None else b.to_dict()
 
 
 def _bound_lines(d: AdmittanceDesign) -> list[str]:
-    """The paragraph of the summary that says why the port target is band-limited."""
+    """The paragraph of the summary that says why the servo alone is not passive."""
     out = []
     for name, b in (("LMI design", d.port_bound), ("baseline", d.baseline_port_bound)):
         if b is None:
@@ -178,26 +203,72 @@ def _bound_lines(d: AdmittanceDesign) -> list[str]:
             f"the device has b = b_tgr + C^2/R_tot = {b.device_damping_n_s_per_m:.4g} N s/m. "
             f"At Nyquist the criterion reads b > T H(-1)/2: no servo stiffer than 2b/T = "
             f"{b.max_passive_nyquist_stiffness_n_per_m:.4g} N/m at Nyquist is passive, this "
-            f"one has H(-1) = {b.servo_nyquist_stiffness_n_per_m:.4g} N/m. The law's force "
-            f"path cannot repair it: Re Y is affine in the force gain k_f, and the best k_f "
+            f"one has H(-1) = {b.servo_nyquist_stiffness_n_per_m:.4g} N/m. A static force "
+            f"gain cannot repair it: Re Y is affine in k_f, and the best k_f "
             f"({b.best_force_gain:.4g}) still leaves min Re Y = "
             f"{b.best_min_re_admittance_m_per_s_per_n:.3g} (m/s)/N (linear-programme "
             f"certificate: a weighted mean of Re Y at {fs} that no k_f changes)."
         )
     if not out:
         return []
-    return [
-        "Why the port target is band-limited (`port_passivity_bound`; b_tgr + C^2/R_tot is "
-        "the device's friction plus back-EMF damping):",
+    lines = [
+        "Why the position servo needs a dynamic force path (`port_passivity_bound`, on each "
+        "law without its force path; b_tgr + C^2/R_tot is the device's friction plus "
+        "back-EMF damping):",
         "",
         *out,
         "",
-        "The target is therefore passivity over the band the hand can act in "
-        f"(>= {d.config.port_passive_up_to_hz:g} Hz), with the index over the whole band "
-        "reported above. (Longer force-feedforward filters, outside this law, were studied "
-        "too: the README's admittance section lists what they cost.)",
+    ]
+    fp = d.force_path
+    if fp is not None:
+        lines += [
+            f"The LMI design therefore adds an FIR of {fp.taps.size} taps on the measured force "
+            f"(leading taps {', '.join(f'{v:.3g}' for v in fp.taps[:4])}; sum "
+            f"{float(fp.taps.sum()):.4g}), the smallest (least-squares) one for which the port "
+            f"shows the hand a damping Re(1/Y) >= {fp.port_damping_n_s_per_m:g} N s/m on "
+            f"{fp.n_frequencies} frequencies from 0 to Nyquist with |Y Z_v - 1| <= "
+            f"{fp.transparency_bound:.3g} over the transparency band (convex: a second-order "
+            f"cone programme, {fp.solver} {fp.solver_status}, {fp.solve_time_s:.2f} s). Its "
+            "cost is the damping of the coupled loop: the force loop through a heavily damped "
+            "light hand crosses over near Nyquist (the min_damping_ratio row).",
+            "",
+        ]
+    return lines
+
+
+def _lifted_lines(d: AdmittanceDesign) -> list[str]:
+    """What the held-force port does not cover: forces varying within a sample."""
+    a, b = d.lifted_port, d.baseline_lifted_port
+    if a is None or b is None:
+        return []
+    return [
+        "Forces varying within a sample (not covered by the certificate): with the force "
+        f"held on {a.n_substeps} sub-intervals of each sample (`lifted_port_index`, the "
+        "fast-sampled approximation of the continuous port), the input-feedforward index is "
+        f"{a.nu_m_per_s_per_n:.3g} (m/s)/N at {a.worst_frequency_hz:.4g} Hz for the LMI "
+        f"design and {b.nu_m_per_s_per_n:.3g} (m/s)/N at {b.worst_frequency_hz:.4g} Hz for "
+        "the baseline: neither is passive for such forces (intra-sample force content "
+        "reaches the controller aliased through the first-order sensor filter).",
         "",
     ]
+
+
+def _port_line(name: str, ev: AdmittanceEvaluation) -> str:
+    p = ev.port
+    verdict = {True: "passive", False: "not passive", None: "undetermined"}[p.is_passive]
+    cert = (
+        f"certified rho >= {p.rho_certified_n_s_per_m:.4g} N s/m (KYP)"
+        if math.isfinite(p.rho_certified_n_s_per_m)
+        else "no rho certificate"
+    )
+    return (
+        f"- {name}: over the whole band 0 to Nyquist **{verdict}**; output-feedback index "
+        f"rho = min Re(1/Y) = {p.rho_n_s_per_m:.4g} N s/m at {p.rho_frequency_hz:.4g} Hz "
+        f"(dense grid refined at the minimum), {cert}; input-feedforward index nu = min Re Y "
+        f"= {p.nu_m_per_s_per_n:.3g} (m/s)/N (0 at best: Y(1) = 0, the coupling spring "
+        f"holds the handle); grid min Re Y = {p.min_re_admittance_m_per_s_per_n:.3g} (m/s)/N; "
+        f"passive up to {p.passive_up_to_hz:.4g} Hz. Status: {p.passivity_status}."
+    )
 
 
 def _summary_markdown(d: AdmittanceDesign) -> str:
@@ -210,16 +281,7 @@ def _summary_markdown(d: AdmittanceDesign) -> str:
             f"({'met' if t.met else 'NOT met'}; {t.where}) | {b.achieved:{fmt}} "
             f"({'met' if b.met else 'NOT met'}; {b.where}) |"
         )
-    ports = []
-    for name, ev in (("LMI design", d.evaluation), ("baseline", d.baseline_evaluation)):
-        p = ev.port
-        verdict = {True: "passive", False: "not passive", None: "undetermined"}[p.is_passive]
-        ports.append(
-            f"- {name}: over the whole band up to Nyquist {verdict}, input-feedforward index "
-            f"nu = {p.nu_m_per_s_per_n:.3g} (m/s)/N ({p.passivity_status}); min Re Y = "
-            f"{p.min_re_admittance_m_per_s_per_n:.3g} (m/s)/N; passive up to "
-            f"{p.passive_up_to_hz:.4g} Hz."
-        )
+    ports = [_port_line("LMI design", d.evaluation), _port_line("baseline", d.baseline_evaluation)]
     lw, bl = d.law, d.baseline_law
     n_users = len(d.evaluation.users)
     return "\n".join(
@@ -232,19 +294,31 @@ def _summary_markdown(d: AdmittanceDesign) -> str:
             " N s/m.",
             f"Local-loop LMI: gamma {d.servo.gamma:.4g} over {d.servo.n_design_points} design "
             f"points (solver {d.servo.solver}, {d.servo.solver_status}), "
-            f"servo gain [k_e, k_d, k_f, k_u] = [{', '.join(f'{v:.5g}' for v in d.servo.gain)}].",
+            f"servo gain [k_e, k_d, k_f, k_u] = [{', '.join(f'{v:.5g}' for v in d.servo.gain)}]"
+            + (
+                f"; force path: FIR of {d.force_path.taps.size} taps on the measured force."
+                if d.force_path is not None
+                else "."
+            ),
             f"Worst cases over {n_users} users (8 vertices, free device, random interior), "
             "each the worse of the rigid and the free nano side; port metrics with the user "
             "removed and the nano side rigid.",
             "",
             *rows,
             "",
-            "Port passivity (held hand force -> mean handle velocity; a sampled position loop "
-            "with derivative action on a lightly damped device cannot be passive up to "
-            "Nyquist, Colgate and Schenkel 1997):",
+            "Port passivity. The port is the held hand force F[k] (N, constant over each "
+            "sample) -> the mean handle velocity over the sample (x[k+1] - x[k]) / T (m/s): "
+            "their product times T is exactly the energy the hand puts into the device in "
+            "that sample, so sum F y T >= 0 is passivity for piecewise-constant hand forces "
+            "(for a force varying within the sample it is the sampled approximation; the "
+            "nonlinear verification's passivity observer integrates F v dt of the continuous "
+            "signals). Certified by a KYP LMI (nanoctl.analysis.passivity_indices) on Y and on "
+            "Y / (1 - rho_c Y), rho_c = 0.99 rho, which is passive exactly when "
+            "Re(1/Y) >= rho_c; nu by the exact level-set test:",
             "",
             *ports,
             "",
+            *_lifted_lines(d),
             *_bound_lines(d),
             f"Design time {d.design_time_s:.2f} s.",
             "",
@@ -310,7 +384,12 @@ def design_admittance(config: AdmittanceConfig | str | os.PathLike[str]) -> Admi
         if factor > 1 and b_star * factor <= hi and ok(b_star * factor):
             b_v = b_star * factor
             break
-    law = law_from_servo(servo.gain, cfg, b_v, "lmi")
+    servo_law = law_from_servo(servo.gain, cfg, b_v, "lmi")
+    fp = None
+    law = servo_law
+    if cfg.force_path_taps > 0:
+        law, fp = synthesize_force_path(servo_law, cfg)
+        law = dataclasses.replace(law, method="lmi + force path")
     ctrl = admittance_rtws_ss(law, cfg.params, cfg.sensor)
     ev = evaluate_admittance(law, cfg)
     base = pd_baseline(cfg)
@@ -325,9 +404,12 @@ def design_admittance(config: AdmittanceConfig | str | os.PathLike[str]) -> Admi
         baseline_law=base,
         baseline_controller=base_ctrl,
         baseline_evaluation=base_ev,
-        port_bound=port_passivity_bound(law, cfg, n_frequencies=10000),
+        port_bound=port_passivity_bound(servo_law, cfg, n_frequencies=10000),
         baseline_port_bound=port_passivity_bound(base, cfg, n_frequencies=10000),
         damping_search=tuple(trace),
+        force_path=fp,
+        lifted_port=lifted_port_index(law, cfg, 8),
+        baseline_lifted_port=lifted_port_index(base, cfg, 8),
         design_time_s=time.perf_counter() - t0,
     )
 

@@ -26,6 +26,7 @@ __all__ = [
     "TargetVerdict",
     "UserMetrics",
     "evaluate_admittance",
+    "port_frequencies_hz",
     "port_system",
 ]
 
@@ -71,14 +72,21 @@ class PortMetrics:
     min_re_admittance_m_per_s_per_n : float
         Minimum of Re Y over the whole band up to Nyquist ((m/s)/N).
     is_passive : bool or None
-        Verified verdict of :func:`nanoctl.analysis.passivity_indices` over all
-        frequencies.
+        Verdict over all frequencies up to Nyquist: True only with a KYP certificate
+        (:func:`nanoctl.analysis.passivity_indices` on Y, or on the loop transform of the
+        rho certificate), False with a frequency where Re Y < 0, None otherwise.
     nu_m_per_s_per_n : float
         Its input-feedforward index ((m/s)/N; KYP LMI, or the level-set frequency-domain value
         when the LMI is undetermined, see ``passivity_status``): negative = the shortage of
-        passivity.
+        passivity. At best 0: Y(1) = 0 for every law (the coupling spring holds the handle).
     rho_n_s_per_m : float
-        Its output-feedback index (N s/m).
+        Its output-feedback index (N s/m): min over the band of Re(1/Y), the least damping
+        the device shows the hand (dense grid, refined at the minimum).
+    rho_frequency_hz : float
+        Where that minimum is (Hz).
+    rho_certified_n_s_per_m : float
+        A lower bound of rho with a KYP certificate: 0.99 rho, certified by the passivity of
+        ``Y / (1 - rho_c Y)`` (nan: not certified, e.g. rho <= 0).
     passivity_status : str
     transparency_error : float
         max |Z_dev / Z_v - 1| over the band.
@@ -93,6 +101,8 @@ class PortMetrics:
     is_passive: bool | None
     nu_m_per_s_per_n: float
     rho_n_s_per_m: float
+    rho_frequency_hz: float
+    rho_certified_n_s_per_m: float
     passivity_status: str
     transparency_error: float
     transparency_worst_hz: float
@@ -310,6 +320,32 @@ def port_system(law_ctrl: control.StateSpace, cfg: AdmittanceConfig) -> control.
     return control.ss(A, bw[:, None], c[None, :], [[d]], T)
 
 
+def _refined_min(fun: Any, f: np.ndarray, vals: np.ndarray) -> tuple[float, float]:
+    """(min, argmin in Hz) of ``fun`` (Hz -> float), refined from the grid minimum by a
+    bounded scalar search between its neighbours."""
+    from scipy.optimize import minimize_scalar
+
+    k = int(np.argmin(vals))
+    best, where = float(vals[k]), float(f[k])
+    lo_f, hi_f = f[max(k - 1, 0)], f[min(k + 1, f.size - 1)]
+    if hi_f > lo_f:
+        opt = minimize_scalar(
+            fun, bounds=(lo_f, hi_f), method="bounded", options={"xatol": 1e-9 * hi_f}
+        )
+        if float(opt.fun) < best:
+            best, where = float(opt.fun), float(opt.x)
+    return best, where
+
+
+def port_frequencies_hz(cfg: AdmittanceConfig) -> np.ndarray:
+    """The dense grid of the port checks (Hz): 400 log-spaced points from 1 mHz to 10 Hz and
+    4000 uniform points from 10 Hz to the Nyquist frequency, both ends included."""
+    nyq = 0.5 / cfg.dt_s
+    return np.concatenate(
+        [np.geomspace(1e-3, 10.0, 400, endpoint=False), np.linspace(10.0, nyq, 4000)]
+    )
+
+
 def _port_metrics(
     law: AdmittanceLaw, ctrl: control.StateSpace, cfg: AdmittanceConfig, *, indices: bool = True
 ) -> PortMetrics:
@@ -319,28 +355,25 @@ def _port_metrics(
     d = float(np.asarray(G.D)[0, 0])
     stable = bool(np.max(np.abs(np.linalg.eigvals(A))) < 1.0)
     nyq = 0.5 / T
-    fg = np.geomspace(1e-3, 0.999 * nyq, 1500)
-    Yg = _freq(A, b, c, np.exp(2j * np.pi * fg * T))[:, 0] + d
+    fg = port_frequencies_hz(cfg)
+
+    def y_at(fz: np.ndarray) -> np.ndarray:
+        return _freq(A, b, c, np.exp(2j * np.pi * np.atleast_1d(fz) * T))[:, 0] + d
+
+    Yg = y_at(fg)
     neg = np.nonzero(Yg.real < 0)[0]
     up_to = float(fg[neg[0]]) if neg.size else nyq
-    # the minimum of Re Y, refined around the best grid point (bounded scalar search)
-    k = int(np.argmin(Yg.real))
-    re_min = float(Yg.real[k])
+    re_min, _ = float(np.min(Yg.real)), 0.0
+    rho_grid, rho_hz = math.nan, math.nan
     if stable:
-        from scipy.optimize import minimize_scalar
-
-        def re_y(fz: float) -> float:
-            zz = np.exp(2j * np.pi * np.array([fz]) * T)
-            return float((_freq(A, b, c, zz)[0, 0] + d).real)
-
-        lo_f, hi_f = fg[max(k - 1, 0)], fg[min(k + 1, fg.size - 1)]
-        opt = minimize_scalar(
-            re_y, bounds=(lo_f, hi_f), method="bounded", options={"xatol": 1e-9 * hi_f}
+        re_min, _ = _refined_min(lambda fz: float(y_at(fz)[0].real), fg, Yg.real)
+        # the least damping the device shows the hand, Re(1/Y) (Y != 0 for f > 0)
+        rho_grid, rho_hz = _refined_min(
+            lambda fz: float((1.0 / y_at(fz)[0]).real), fg, (1.0 / Yg).real
         )
-        re_min = min(re_min, float(opt.fun))
     lo, hi = cfg.transparency_band_hz
     f = np.geomspace(lo, hi, 200)
-    Y = _freq(A, b, c, np.exp(2j * np.pi * f * T))[:, 0] + d
+    Y = y_at(f)
     w = 2 * np.pi * f
     Zv = (
         law.virtual_mass_kg * 1j * w
@@ -349,32 +382,45 @@ def _port_metrics(
     )
     err = np.abs(1.0 / (Y * Zv) - 1.0)
     i = int(np.argmax(err))
-    passive, rho, nu, st = None, math.nan, math.nan, "not computed"
+    passive, nu, st, rho_cert = None, math.nan, "not computed", math.nan
     if not stable:
-        passive, rho, nu, st, up_to = False, -math.inf, -math.inf, "unstable", 0.0
+        passive, nu, st, up_to, rho_grid = False, -math.inf, "unstable", 0.0, -math.inf
     elif indices:
         try:
-            pi = passivity_indices(G)
-            passive, rho, nu = pi.is_passive, pi.output_feedback, pi.input_feedforward
-            st = f"nu: {pi.input_feedforward_status.value}, rho: {pi.output_feedback_status.value}"
-            if math.isnan(nu):
-                # the KYP LMI could not decide: report min over w of Re Y from the refined
-                # grid instead, labelled as such in the status (a fallback: on the default
-                # design the LMI now decides nu, -2.31e-4 at 781 Hz, equal to the grid's)
-                nu = re_min
-                st = (
-                    "nu: min Re Y on a refined frequency grid (KYP LMI undetermined), "
-                    f"rho: {pi.output_feedback_status.value}"
-                )
+            pi = passivity_indices(G, _nu=True)
+            passive, nu = pi.is_passive, pi.input_feedforward
+            st = f"nu: {pi.input_feedforward_status.value}"
+            if math.isnan(nu) and math.isfinite(pi.frequency_domain_nu):
+                # the KYP LMI could not decide nu (it sits at 0, on the LMI's boundary, when
+                # Re Y(1) = 0): the exact level-set value (Hamiltonian, no grid) instead
+                nu = pi.frequency_domain_nu
+                st = "nu: level-set frequency test (KYP nu LMI undetermined)"
+            st += f"; passivity verdict: {'KYP certificate' if passive else passive}"
         except (NotStableError, SolverError) as exc:  # pragma: no cover - reported
             st = f"error: {exc}"
+        if rho_grid > 0:
+            # certify Re(1/Y) >= rho_c: (1/Y - rho_c)^-1 = Y / (1 - rho_c Y) is passive
+            rho_c = 0.99 * rho_grid
+            try:
+                pr = passivity_indices(control.feedback(G, rho_c, sign=1), _nu=False)
+                if pr.is_passive is True:
+                    rho_cert = rho_c
+                    passive = True
+                how = "KYP certificate" if pr.is_passive else "not certified"
+                st += f"; rho >= {rho_c:.6g} N s/m: {how}"
+            except (NotStableError, SolverError) as exc:  # pragma: no cover - reported
+                st += f"; rho certificate: error: {exc}"
+        if re_min < 0:
+            passive = False  # a frequency witness (the refined grid)
     return PortMetrics(
         stable=stable,
         passive_up_to_hz=up_to if stable else 0.0,
         min_re_admittance_m_per_s_per_n=re_min if stable else -math.inf,
         is_passive=passive,
         nu_m_per_s_per_n=float(nu),
-        rho_n_s_per_m=float(rho),
+        rho_n_s_per_m=float(rho_grid),
+        rho_frequency_hz=float(rho_hz),
+        rho_certified_n_s_per_m=float(rho_cert),
         passivity_status=st,
         transparency_error=float(err[i]) if stable else math.inf,
         transparency_worst_hz=float(f[i]),
@@ -462,6 +508,24 @@ def evaluate_admittance(
                 [(pm.passive_up_to_hz, "port")],
                 "Hz",
                 ">=",
+            ),
+            *(
+                []
+                if math.isnan(cfg.port_min_damping_n_s_per_m)
+                else [
+                    _verdict(
+                        "port_passivity_certified",
+                        cfg.port_min_damping_n_s_per_m,
+                        [
+                            (
+                                pm.rho_certified_n_s_per_m if pm.is_passive else -math.inf,
+                                f"port, certified rho; min Re 1/Y at {pm.rho_frequency_hz:.4g} Hz",
+                            )
+                        ],
+                        "N s/m",
+                        ">=",
+                    )
+                ]
             ),
             _verdict(
                 "transparency_error",

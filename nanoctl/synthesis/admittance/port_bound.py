@@ -38,7 +38,7 @@ from nanoctl.models.admittance import AdmittanceLaw, admittance_rtws_ss
 from nanoctl.synthesis.admittance.config import AdmittanceConfig, _as_config
 from nanoctl.synthesis.admittance.metrics import _freq, port_system
 
-__all__ = ["PortPassivityBound", "port_passivity_bound"]
+__all__ = ["LiftedPortIndex", "PortPassivityBound", "lifted_port_index", "port_passivity_bound"]
 
 
 @dataclass(frozen=True)
@@ -227,4 +227,129 @@ def port_passivity_bound(
         certificate_weights=tuple(float(x) for x in w),
         passive_by_force_gain=bool(val >= 0.0),  # nan (unstable port): False
         n_frequencies=int(f2.size),
+    )
+
+
+@dataclass(frozen=True)
+class LiftedPortIndex:
+    """Input-feedforward index of the port with the hand force held on ``n_substeps``
+    sub-intervals of each sample (:func:`lifted_port_index`).
+
+    Attributes
+    ----------
+    n_substeps : int
+        K: the force is constant on each T / K; K = 1 is the held-force port.
+    nu_m_per_s_per_n : float
+        min over the frequency grid of the smallest eigenvalue of He Y_K(e^{jwT)) ((m/s)/N):
+        ``int F v dt >= nu int F^2 dt`` for such forces; negative = not passive.
+    worst_frequency_hz : float
+    n_frequencies : int
+    """
+
+    n_substeps: int
+    nu_m_per_s_per_n: float
+    worst_frequency_hz: float
+    n_frequencies: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready mapping."""
+        return dataclasses.asdict(self)
+
+
+def lifted_port_index(
+    law: AdmittanceLaw,
+    config: AdmittanceConfig | str | os.PathLike[str],
+    n_substeps: int = 8,
+    *,
+    n_frequencies: int = 1500,
+) -> LiftedPortIndex:
+    """The port for hand forces that vary within a sample (fast-sampling approximation).
+
+    The held-force port of :func:`~nanoctl.synthesis.admittance.port_system` is exact only
+    for forces constant over each sample. Here the force is constant on each of K
+    sub-intervals h = T / K and the outputs are the mean handle velocities over them; lifted
+    to the controller rate this is a K-input, K-output discrete system Y_K, and
+    ``sum_j F_j v_j h`` is exactly the energy in. As K grows this approaches the continuous
+    port (any force); the device and sensor are the exact ZOH models over h, the controller
+    samples at the sample instants and holds its command over T.
+
+    Parameters
+    ----------
+    law : AdmittanceLaw
+    config : AdmittanceConfig or path
+    n_substeps : int
+        K (>= 1).
+    n_frequencies : int
+        Grid 0 to Nyquist (120 log-spaced below 1 % of it, the rest uniform).
+
+    Returns
+    -------
+    LiftedPortIndex
+    """
+    from nanoctl._zoh import zoh
+    from nanoctl.models.admittance import ffgd_admittance_ss
+    from nanoctl.synthesis.admittance.config import FREE_DEVICE
+
+    cfg = _as_config(config)
+    K = int(n_substeps)
+    if K < 1:
+        raise SolverError(f"lifted_port_index: n_substeps = {n_substeps!r}: expected >= 1")
+    T = cfg.dt_s
+    ctrl = admittance_rtws_ss(law, cfg.params, cfg.sensor)
+    base = ffgd_admittance_ss(cfg.params.ffgd, FREE_DEVICE, cfg.sensor)
+    ins, outs = list(base.input_labels), list(base.output_labels)
+    Ap = np.asarray(base.A)
+    bu = np.asarray(base.B)[:, ins.index("u_ffgd")]
+    bF = np.array(
+        [0.0, 1.0 / cfg.params.ffgd.device_mass_kg, 0.0, 1.0 / cfg.sensor.time_constant_s]
+    )
+    Cy = np.asarray(base.C)[[outs.index("y_lvdt"), outs.index("y_force")]]
+    cin = list(ctrl.input_labels)
+    Ac, Bc, Cc, Dc = (np.asarray(M, dtype=float) for M in (ctrl.A, ctrl.B, ctrl.C, ctrl.D))
+    sel = [cin.index("y_lvdt"), cin.index("y_force")]
+    iu = list(ctrl.output_labels).index("u_ffgd")
+    Ku = np.concatenate([Dc[iu, sel] @ Cy, Cc[iu]])  # u = Ku [x_plant, x_ctrl] at the sample
+    h = T / K
+    Phi, Gam = zoh(Ap, np.column_stack([bu, bF]), h)
+    gu, gF = Gam[:, 0], Gam[:, 1]
+    n, nz = Ap.shape[0], Ac.shape[0]
+    N = n + nz
+    cx = np.zeros(n)
+    cx[0] = 1.0
+    Ms = np.zeros((n, N))
+    Ms[:, :n] = np.eye(n)
+    Nf = np.zeros((n, K))
+    C = np.zeros((K, N))
+    D = np.zeros((K, K))
+    for j in range(K):
+        C[j] = cx @ ((Phi - np.eye(n)) @ Ms + np.outer(gu, Ku)) / h
+        D[j] = cx @ (Phi - np.eye(n)) @ Nf / h
+        D[j, j] += float(cx @ gF) / h
+        Ms = Phi @ Ms + np.outer(gu, Ku)
+        Nf = Phi @ Nf
+        Nf[:, j] += gF
+    A = np.zeros((N, N))
+    B = np.zeros((N, K))
+    A[:n], B[:n] = Ms, Nf
+    A[n:, :n] = Bc[:, sel] @ Cy
+    A[n:, n:] = Ac
+    nyq = 0.5 / T
+    f = np.concatenate(
+        [
+            np.geomspace(1e-3, 0.01 * nyq, 120, endpoint=False),
+            np.linspace(0.01 * nyq, nyq, n_frequencies - 120),
+        ]
+    )
+    zs = np.exp(2j * np.pi * f * T)
+    X = np.linalg.solve(
+        zs[:, None, None] * np.eye(N)[None] - A[None], np.broadcast_to(B, (f.size, N, K))
+    )
+    Y = C[None] @ X + D[None]
+    ev = np.linalg.eigvalsh(0.5 * (Y + np.conj(np.swapaxes(Y, 1, 2))))[:, 0]
+    i = int(np.argmin(ev))
+    return LiftedPortIndex(
+        n_substeps=K,
+        nu_m_per_s_per_n=float(ev[i]),
+        worst_frequency_hz=float(f[i]),
+        n_frequencies=int(f.size),
     )
