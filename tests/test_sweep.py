@@ -612,17 +612,16 @@ def _tol(q):
     return 0.0  # verdicts (booleans) and anything else: identical
 
 
-# sample 9 is left out: its AFM-loop disk margin at the adhesion limit is 1.9081 at 67.4
-# rad/s (a dense grid says so); nanoctl.analyze reports 1.9312 at 16.1 rad/s, a peak of
-# |S - 1/2| missed by the level-set search on that very flat maximum, which the batch form's
-# last-bit different model happens to find (see the xfail test below). Measured over the 500
-# committed samples: 40 of the 1000 sampled AFM-loop disk margins in contact and at the
-# adhesion limit differ between the forms by up to 3 %, and each time one of them is the
-# dense-grid value (the single form in 17, the batch form in 23): the kernel misses that
-# peak on about 4 % of these loops whichever form runs it; 11 free-space AFM-loop phase
-# margins differ (-90 deg against inf: a gain crossover near 1e-4 rad/s next to a pole at
-# zero, below the probes of the crossing search). The samples below avoid those cases.
-_AGREEMENT_SAMPLES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 10, 98)
+# Sample 9 was left out before the level-set search got its grid completion (session 3):
+# its AFM-loop disk margin at the adhesion limit is 1.9081 at 67.4 rad/s (a dense grid says
+# so) and nanoctl.analyze reported 1.9312 at 16.1 rad/s, a peak of |S - 1/2| missed on that
+# very flat maximum (40 of the 1000 sampled AFM-loop disk margins in contact and at the
+# adhesion limit of the 500 committed samples differed between the two forms by up to 3 %,
+# one of them the dense-grid value each time); 11 free-space AFM-loop phase margins
+# differed too (-90 deg against inf: a gain crossover near 1e-4 rad/s next to a pole at zero,
+# below the probes of the crossing search). Both fixed in nanoctl.analysis; see the sample-9
+# test below and tests/analysis/test_margins.py.
+_AGREEMENT_SAMPLES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 98)
 
 
 def test_batch_analyze_agrees_with_the_single_form():
@@ -665,7 +664,6 @@ def test_batch_rows_do_not_depend_on_the_chunk():
     assert chunk[-1] == alone == again
 
 
-@pytest.mark.xfail(strict=True, reason="level-set search misses a flat peak (analysis bug)")
 def test_sample_9_disk_margin_of_the_single_form_is_the_dense_grid_value():
     from nanoctl.analysis import disk_margin
     from nanoctl.linearize import loop_transfer

@@ -243,4 +243,49 @@ def maximize_over_frequency(
         )
         if res.success and -res.fun > best:
             best, w_best = float(-res.fun), float(res.x)
+    return _grid_completion(f, w, best, w_best, rtol, atol)
+
+
+GRID_POINTS_PER_DECADE = 40
+"""Density of the completion grid of :func:`maximize_over_frequency`."""
+
+
+def _grid_completion(
+    f: Callable[[np.ndarray], np.ndarray],
+    candidates: np.ndarray,
+    best: float,
+    w_best: float,
+    rtol: float,
+    atol: float,
+) -> tuple[float, float]:
+    """Check the level-set result on a log grid spanning the candidates (a decade beyond
+    each end, both signs): where the Hamiltonian is ill conditioned its near-imaginary
+    eigenvalues can leave the tolerance band around the axis, and the search then stops at
+    a lower local peak (measured: a flat |S - 1/2| maximum of an AFM-EVM loop missed by 3 %).
+    A grid value above the result (beyond the search's own accuracy) replaces it, refined
+    by a bounded scalar maximisation between its grid neighbours. When the level-set result
+    is right, nothing changes."""
+    wpos = np.abs(candidates[np.isfinite(candidates) & (candidates != 0)])
+    if wpos.size == 0:
+        return best, w_best
+    lo, hi = np.log10(wpos.min()) - 1.0, np.log10(wpos.max()) + 1.0
+    g = np.logspace(lo, hi, max(int(np.ceil((hi - lo) * GRID_POINTS_PER_DECADE)), 2) + 1)
+    grid = np.concatenate([-g[::-1], g])
+    with np.errstate(all="ignore"):
+        vals = np.asarray(f(grid), dtype=float)
+    if not np.any(np.isfinite(vals)):
+        return best, w_best
+    k = int(np.nanargmax(vals))
+    if not vals[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
+        return best, w_best
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    best, w_best = float(vals[k]), float(grid[k])
+    res = minimize_scalar(
+        lambda x: -float(f(np.array([x]))[0]),
+        bounds=(min(a, b), max(a, b)),
+        method="bounded",
+        options={"xatol": 1e-14 * max(1.0, abs(w_best))},
+    )
+    if res.success and -res.fun > best:
+        best, w_best = float(-res.fun), float(res.x)
     return best, w_best

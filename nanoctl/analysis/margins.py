@@ -290,7 +290,13 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
     w = w[(w > 1e-8 * max(1.0, float(np.max(w)) if w.size else 1.0))]
     lo = float(w.min()) if w.size else 1.0
     hi = float(w.max()) if w.size else 1.0
-    w = np.concatenate([w, [lo * 1e-4, hi * 1e4]])
+    low = [lo * 1e-4]
+    if lam.size and np.any(np.abs(lam) <= 1e-8 * max(1.0, float(np.max(np.abs(lam))))):
+        # a pole at (or numerically at) zero: |L| grows without bound at low frequency and
+        # a gain crossover may lie far below the other poles (measured: 3e-5 times the
+        # slowest nonzero pole of an AFM-EVM loop in free space)
+        low.append(lo * 1e-10)
+    w = np.concatenate([w, low, [hi * 1e4]])
     wp = np.asarray(view.to_rad_s(w), dtype=float)
     if view.dt is not None:
         wp = np.minimum(wp, (1 - 1e-9) * np.pi / view.dt)

@@ -289,3 +289,28 @@ def test_marginal_loops():
     # a double integrator has L(jw) real at every frequency: refused with a clear message
     with pytest.raises(NanoctlValueError, match="real at every frequency"):
         margins(control.tf([2.0], [1.0, 0.0, 0.0]))
+
+
+
+def test_sampled_crossover_far_below_the_poles_next_to_an_integrator():
+    # a ZOH-sampled k / (s (s/100 + 1) (s^2/1e6 + 0.02 s/1e3 + 1)), k = 1e-3, dt = 0.5 ms:
+    # one gain crossover at ~1e-3 rad/s, 1e-5 of the slowest nonzero pole, next to the pole
+    # at z = 1. Found in session 3 on the free-space AFM-EVM loops of the robustness sweep
+    # (crossover 3e-5 of the slowest pole), reported as "no crossover" (phase margin inf)
+    # before the probes went below such crossovers. Reference: python-control's own
+    # evaluation of the transfer function (omega T = 5e-7: the cancellation in z - 1 costs
+    # ~eps / (omega T) = 2e-10 relative), crossing by brentq. The phases agree to 4e-5 deg
+    # (7e-7 rad: both resolvents next to the pole at z = 1, condition ~1 / (omega T) = 2e6,
+    # on different realisations); the analytic estimate 90 - atan(1e-5) - omega T / 2 rad
+    # = 89.99941 deg sits between them.
+    s = control.tf("s")
+    dt = 5e-4
+    L = control.c2d(1e-3 / (s * (s / 100 + 1) * (s**2 / 1e6 + 2e-5 * s + 1)), dt, "zoh")
+
+    def ev(w):
+        return complex(L(np.exp(1j * w * dt)))
+
+    w = brentq(lambda x: np.log(abs(ev(x))), 1e-4, 1e-2, xtol=1e-16)
+    M = margins(L)
+    assert M.pm_frequency_rad_s == pytest.approx(w, rel=1e-6)
+    assert M.phase_margin_deg == pytest.approx(180.0 + np.degrees(np.angle(ev(w))), abs=1e-4)
