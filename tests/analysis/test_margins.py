@@ -291,7 +291,6 @@ def test_marginal_loops():
         margins(control.tf([2.0], [1.0, 0.0, 0.0]))
 
 
-
 def test_sampled_crossover_far_below_the_poles_next_to_an_integrator():
     # a ZOH-sampled k / (s (s/100 + 1) (s^2/1e6 + 0.02 s/1e3 + 1)), k = 1e-3, dt = 0.5 ms:
     # one gain crossover at ~1e-3 rad/s, 1e-5 of the slowest nonzero pole, next to the pole
