@@ -230,7 +230,7 @@ def _window(sc, p2, cc, pre, t_pre, after_ms) -> tuple:
     rows = []
 
     def add(name, key, wall, e):
-        rows.append((name, wall, _CPU[key], e))
+        rows.append((name, key, e))
 
     wall_chk, chk = _timed(lambda: reference("DOP853", 1e-10), 1, "chk")
     y_chk = outputs(chk.y)
@@ -279,18 +279,29 @@ def _window(sc, p2, cc, pre, t_pre, after_ms) -> tuple:
             "defaults (rtol 1e-3, atol 1e-6)" if r is None else f"rtol {r:.0e}"
         )
         if r is not None:
-            pc.append((method, r, wall, _CPU[key], e))
+            pc.append((method, r, key, run, e))
         add(name, key, wall, e)
         print(f"   ... {name}: {wall:.2f} s", flush=True)
 
     _w, _c, e_n, res_n = nano[1e-6]
-    wall_n, cpu_n = _WALL["nanoctl 1e-06"], _CPU["nanoctl 1e-06"]
-    rows = [
-        (name, wall_n, cpu_n, e) if name.startswith("nanoctl simulate rtol 1e-06") else row
-        for row in rows
-        for name, _wall, _cpu, e in [row]
-    ]
     target = max(e_n["x_tip"], e_n["F_sim"])
+    # the runs that decide the ratio (per solver the cheapest at least as accurate as
+    # nanoctl's default, within 2x of the best of them): best of 3 for python-control too,
+    # each followed by nanoctl's default again
+    cands = {}
+    for method, _r, key, run, e in pc:
+        if max(e["x_tip"], e["F_sim"]) <= target and _CPU[key] < cands.get(method, (np.inf,))[0]:
+            cands[method] = (_CPU[key], key, run)
+    best = min((c[0] for c in cands.values()), default=np.inf)
+    for cpu_c, key, run in cands.values():
+        if cpu_c <= 2.0 * best:
+            for _ in range(2):
+                _timed(run, 1, key)
+                _timed(lambda: simulate(cc, short, initial_state=x0), 3, "nanoctl 1e-06")
+            print(f"   ... re-timed {key}: best {_WALL[key]:.2f} s wall, {_CPU[key]:.2f} s CPU")
+    pc = [(m, r, _WALL[key], _CPU[key], e) for m, r, key, _run, e in pc]
+    wall_n, cpu_n = _WALL["nanoctl 1e-06"], _CPU["nanoctl 1e-06"]
+    rows = [(name, _WALL[key], _CPU[key], e) for name, key, e in rows]
     print(
         f"\n   {'run':<46}{'wall (s)':>10}{'CPU (s)':>10}{'RMS x_tip':>11}{'RMS F_sim':>11}"
         f"{'snap err (us)':>15}{'wall/nanoctl':>13}{'CPU/nanoctl':>12}"
@@ -307,7 +318,13 @@ def _window(sc, p2, cc, pre, t_pre, after_ms) -> tuple:
     print(
         "   RMS errors relative to each signal's range over the horizon; snap err: the tip "
         "leaving contact\n   (gap crossing a0), interpolated on the output grid for every "
-        "tool alike; CPU: this process's CPU time."
+        "tool alike; CPU: this process's CPU time.\n   Timing: every time is the best of its "
+        "calls. nanoctl: best of 5 per rtol after a warm-up call,\n   the default (rtol "
+        "1e-6) re-timed 3 times after every python-control call (best over all, so it saw "
+        "the\n   same load); python-control: best of 4 calls where one takes under 5 s, else "
+        "one call, and\n   best of 3 for the runs that set the matched-accuracy ratio (each "
+        "solver's cheapest run at\n   least as accurate as nanoctl's default, within 2x "
+        "of the best); solve_ivp runs: one call."
     )
     print(
         f"   nanoctl located events against the reference's (solve_ivp events): contact "

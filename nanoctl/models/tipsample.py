@@ -321,7 +321,8 @@ def _terms(
             fcap = -f0
     fe = 0.0
     se = 0.0
-    if p[IDX_ELECTROSTATIC_ON] != 0.0:
+    # (a zero tip-sample voltage without the cone adds exact zeros: skipped)
+    if p[IDX_ELECTROSTATIC_ON] != 0.0 and (p[IDX_ES_COEF] != 0.0 or p[IDX_CONE_ON] != 0.0):
         ge = max(gap, a0)
         gr = ge + p[IDX_ES_RADIUS]
         ce = p[IDX_ES_COEF]

@@ -134,11 +134,11 @@ def assemble_outputs(XW, men, CD, ig, surface, packed, c_damp, a0, cg_rate, iF, 
     inputs ``su[k]`` = clip(row ``sy[k]`` of [C D], slo, shi)); ``men`` (shape (n_out,)):
     the meniscus (0/1). The tip force is the law plus the contact dissipation
     -c_damp d(gap)/dt (``cg_rate``: the gap rate's row) in contact, as the integrator applies
-    it. Returns (Y, gap, F): [C D] XW' row by row, the gap (m) and the force (N).
+    it. Returns (gap, F): the gap (m) and the force (N); the outputs are [C D] XW' (one
+    matrix product, by the caller).
     """
     n_out = XW.shape[0]
     m = XW.shape[1]
-    Y = np.empty((n_out, CD.shape[0]))
     gap = np.empty(n_out)
     F = np.empty(n_out)
     for r in range(n_out):
@@ -158,14 +158,9 @@ def assemble_outputs(XW, men, CD, ig, surface, packed, c_damp, a0, cg_rate, iF, 
             for j in range(m):
                 y += XW[r, j] * CD[sy[k], j]
             XW[r, su[k]] = min(max(y, slo[k]), shi[k])
-        for i in range(CD.shape[0]):
-            y = 0.0
-            for j in range(m):
-                y += XW[r, j] * CD[i, j]
-            Y[r, i] = y
         gap[r] = g
         F[r] = Fr
-    return Y, gap, F
+    return gap, F
 
 
 @njit(cache=True, _nrt=False)
@@ -597,6 +592,30 @@ _CX_ERR_SCALE = 0.02
 # Classic steps away from deep contact (static stiffness margin 1 - F'/k below 100) run at
 # rtol / 1000, see run_hybrid
 _TIGHT_MARGIN = 99.0
+
+
+def _extrapolation(nodes: np.ndarray) -> np.ndarray:
+    """X[i, j] = l_j(1 + c_i): the Lagrange basis of the nodes evaluated at the next step's
+    nodes (the predictor of the stage forces from the previous step's)."""
+    m = nodes.size
+    X = np.ones((m, m))
+    for i in range(m):
+        s = 1.0 + nodes[i]
+        for j in range(m):
+            for k in range(m):
+                if k != j:
+                    X[i, j] *= (s - nodes[k]) / (nodes[j] - nodes[k])
+    return X
+
+
+_CX_EXTRAP = _extrapolation(COLLOC_NODES)
+# Newton on the stage forces converges quadratically: the correction after a first one of
+# size d is about kappa d^2 (kappa measured on the steps that iterate twice, relative to the
+# force scale). A step may stop after one iteration when _CX_KAPPA_SAFETY kappa d^2 is
+# below the tolerance; kappa is re-measured every _CX_KAPPA_REFRESH steps and whenever the
+# stage gaps come closer to the surface than where it was measured.
+_CX_KAPPA_SAFETY = 10.0
+_CX_KAPPA_REFRESH = 8
 _CX_OK = 0
 _CX_REFINE = 1
 _CX_LEAVE = 2
@@ -652,6 +671,7 @@ def _colloc_step(
     dl,
     xnew,
     stats,
+    cxm,
 ):
     """One exponential-collocation step of length ``hl`` (table level ``lev``) in free flight.
 
@@ -662,6 +682,10 @@ def _colloc_step(
 
     Returns (code, err): ``_CX_OK`` (``xnew`` written), ``_CX_REFINE`` (retry shorter) or
     ``_CX_LEAVE`` (contact, a watched level or a saturation: the classic path takes over).
+    ``cxm`` (float64, shape (5 + m,)) carries the Newton memory between steps: kappa (< 0:
+    unknown), the gap where it was measured, the steps since, the level of the previous
+    accepted step (< 0: none, the predictor off), the level kappa was measured at, and the
+    previous step's stage forces.
     """
     n = x.shape[0]
     nw = w0.shape[0]
@@ -698,12 +722,28 @@ def _colloc_step(
     if not (gst[0] > a0):
         return _CX_LEAVE, 0.0
     F0, dF0 = force_kernel(gst[0], men, packed)
-    for i in range(m):
-        Fst[i] = F0
+    if cxm[3] == lev:
+        # predictor: the previous step's force polynomial extrapolated (Newton corrects it)
+        for i in range(1, m):
+            s = 0.0
+            for j in range(m):
+                s += _CX_EXTRAP[i, j] * cxm[5 + j]
+            Fst[i] = s
+    else:
+        for i in range(1, m):
+            Fst[i] = F0
+    Fst[0] = F0
     dFst[0] = dF0
     fmax = abs(F0)
     converged = False
     big_prev = 1.0
+    big_first = 0.0
+    kappa = cxm[0]
+    gmin0 = np.inf
+    for i in range(m):
+        gmin0 = min(gmin0, gst[i])
+    # one Newton iteration may do, from the quadratic rate measured before (see above)
+    one_ok = kappa >= 0.0 and cxm[4] == lev and cxm[2] < _CX_KAPPA_REFRESH and gmin0 >= cxm[1]
     for _it in range(12):
         stats[1] += 1
         for i in range(1, m):
@@ -732,9 +772,22 @@ def _colloc_step(
         # converged when the remaining error, estimated from the contraction of the Newton
         # corrections (Hairer and Wanner, Radau IIA), is far below the tolerance
         tol_f = 1e-3 * rtol * fmax + 1e-300
+        if _it == 1 and big_first > 0.0:
+            # the quadratic rate, relative to the force scale (an overestimate where the
+            # second correction is at roundoff: safe)
+            cxm[0] = big * fmax / (big_first * big_first)
+            cxm[1] = gmin0
+            cxm[2] = 0.0
+            cxm[4] = lev
         if big <= tol_f:
             converged = True
             break
+        if _it == 0:
+            big_first = big
+            if one_ok and _CX_KAPPA_SAFETY * kappa * big * big <= tol_f * fmax:
+                cxm[2] += 1.0
+                converged = True
+                break
         if _it > 0:
             theta = big / big_prev
             if theta < 0.5 and theta / (1.0 - theta) * big <= tol_f:
@@ -742,6 +795,7 @@ def _colloc_step(
                 break
         big_prev = big
     if not converged:
+        cxm[3] = -1.0
         return _CX_REFINE, 0.0
     # the stage gaps of the converged forces: free flight, no watched level crossed
     gmin = np.inf
@@ -808,6 +862,9 @@ def _colloc_step(
             u += Cs[k, j] * xnew[j]
         if not (u > slo[k] and u < shi[k]):
             return _CX_LEAVE, 0.0
+    cxm[3] = lev
+    for j in range(m):
+        cxm[5 + j] = Fst[j]
     return _CX_OK, err
 
 
@@ -932,6 +989,7 @@ def run_hybrid(
     pj,
     dlw,
     cgA,
+    cxm,
 ):
     """Integrate the hybrid system over the stop grid.
 
@@ -1169,6 +1227,7 @@ def run_hybrid(
                     dlw,
                     xnew,
                     stats,
+                    cxm,
                 )
                 stats[0] += 1
                 if code == _CX_LEAVE:
@@ -1200,6 +1259,8 @@ def run_hybrid(
                     cx_lev -= 1
             t = t1 if pos == nfine else t0 + pos * du
         relaxed = False
+        if t < t1:
+            cxm[3] = -1.0  # the classic path runs: no collocation predictor after it
         while t < t1:
             hh = min(h, h_max, t1 - t)
             last = hh >= t1 - t
@@ -1506,4 +1567,5 @@ def scratch(
         e(nj, dtype=np.int64),
         e(nj),
         e(n),
+        np.concatenate([[-1.0, 0.0, 0.0, -1.0, -1.0], np.zeros(mcx)]),
     )

@@ -23,7 +23,7 @@ from ..models.chain import Chain, HybridModel
 from ..operating import equilibria
 from ..params import ChainParams
 from . import _kernel as K
-from .scenario import Scenario
+from .scenario import Profile, Scenario
 
 __all__ = ["Event", "SimulationResult", "simulate"]
 
@@ -342,6 +342,25 @@ def _memo_tables(fn: Callable[..., tuple], *args) -> tuple:
     return hit
 
 
+def _input_tables(stops: np.ndarray, pieces: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The external inputs at the stops and their rates (shape (n_stops, n_external) each;
+    shared through the memo: read only). ``pieces``: per input, None (zero) or (times,
+    values, is_rate) of its piecewise-linear profile (a rate input is the profile's slope)."""
+    w_start = np.zeros((stops.size, len(pieces)))
+    w_rate = np.zeros((stops.size, len(pieces)))
+    for j, piece in enumerate(pieces):
+        if piece is None:
+            continue
+        times, values, is_rate = piece
+        prof = Profile(times, values)
+        if is_rate:
+            w_start[:, j] = prof.rate(stops)
+        else:
+            w_start[:, j] = prof(stops)
+            w_rate[:, j] = prof.rate(stops)
+    return w_start, w_rate
+
+
 def _external_profiles(model: HybridModel, scenario: Scenario, params: ChainParams):
     """Callables for each external input, with v_ref derived from x_ref."""
     profiles = {}
@@ -611,7 +630,8 @@ def _signals(model, pl: _Plant, profiles, out_x, out_uh, out_men, t_out) -> dict
         if name in profiles:
             prof, is_rate = profiles[name]
             XW[:, n + pl.iw[j]] = prof.rate(t_out) if is_rate else prof(t_out)
-    Y, gap, F_ts = K.assemble_outputs(XW, out_men, *pl.assembly_args)
+    gap, F_ts = K.assemble_outputs(XW, out_men, *pl.assembly_args)
+    Y = XW @ pl.assembly_args[0].T
     W = XW[:, n:]
     signals = {s: Y[:, outs.index(s)] for s in model.signals}
     for name in (*model.held, *model.external, *(u for u, *_ in model.saturations)):
@@ -693,18 +713,15 @@ def simulate(
     stops, is_sample, out_index, t_out, cx_h = _memo_tables(
         _grid, float(scenario.duration_s), T, 1.0 / output_rate_hz, breaks
     )
-    nw = len(model.external)
-    w_start = np.zeros((stops.size, nw))
-    w_rate = np.zeros((stops.size, nw))
-    for j, name in enumerate(model.external):
-        if name not in profiles:
-            continue
-        prof, is_rate = profiles[name]
-        if is_rate:
-            w_start[:, j] = prof.rate(stops)
-        else:
-            w_start[:, j] = prof(stops)
-            w_rate[:, j] = prof.rate(stops)
+    pieces = []
+    for name in model.external:
+        prof_j = profiles.get(name)
+        pieces.append(
+            None
+            if prof_j is None
+            else (tuple(prof_j[0].times_s), tuple(prof_j[0].values), prof_j[1])
+        )
+    w_start, w_rate = _memo_tables(_input_tables, stops, tuple(pieces))
     a0 = params.tipsample.interatomic_distance_m
     if initial_state is not None:
         x0, men_init = _given_state(initial_state, model, scenario)
