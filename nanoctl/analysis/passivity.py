@@ -259,6 +259,21 @@ def _kyp_block(R: Realization, P: np.ndarray, kind: str, value: float) -> np.nda
     return 0.5 * (K + K.T)
 
 
+_CLARABEL_RHO_SETTINGS: dict[str, float] = {
+    "static_regularization_constant": 1e-7,
+    "max_step_fraction": 0.95,
+}
+"""Clarabel settings of the rho KYP solves (defaults 1e-8 and 0.99). Measured on the rho LMI of
+the sweep's user port (8 states, D = 0, eliminated), 2 x 80 operating points of
+analyses/robustness.toml, against rho = min over w of Re 1/G(j w) (dense grid + local
+refinement): with the defaults 70 % of the first solves end "reduced accuracy" and are
+re-solved (1.7 solves per point), the verified rho up to 4.6e-4 (relative) low; with these
+settings 156 of 160 first solves end "optimal" (1.03 solves per point), every verified rho
+within 2.2e-5 of the reference (4.6e-6 on the optimal ones). Either setting alone, or
+other values, measured worse (a larger regularisation, 1e-6, reports "optimal" at a rho
+1.5e-3 low). Every index is still verified in numpy before it is used."""
+
+
 @dataclass(frozen=True)
 class _Solved:
     status: PassivityStatus
@@ -303,7 +318,9 @@ def _solve(
             lmi.P.value = None
             if lmi.index is not None:
                 lmi.index.value = None
-            lmi.problem.solve(solver=opts.solver, warm_start=False)
+            clarabel = opts.solver.upper() == "CLARABEL"
+            settings = _CLARABEL_RHO_SETTINGS if clarabel and kind == "rho" else {}
+            lmi.problem.solve(solver=opts.solver, warm_start=False, **settings)
     except cp.error.SolverError as e:
         raise SolverError(
             f"solver {opts.solver} failed on the {kind} KYP LMI ({n} states, {m} channels): "
@@ -318,8 +335,10 @@ def _solve(
         return _Solved(PassivityStatus.INFEASIBLE, -np.inf, None, "")
     if st == cp.UNBOUNDED:
         return _Solved(PassivityStatus.OPTIMAL, np.inf, None, "")
-    if st == cp.OPTIMAL_INACCURATE and lmi.P.value is not None and (
-        lmi.index is None or lmi.index.value is not None
+    if (
+        st == cp.OPTIMAL_INACCURATE
+        and lmi.P.value is not None
+        and (lmi.index is None or lmi.index.value is not None)
     ):
         # reduced accuracy: keep the solution only as a proven bound, the index backed off
         # until the solver's storage matrix passes the numpy check (the LMI gets easier as
@@ -331,7 +350,9 @@ def _solve(
             v = v0 - d * max(abs(v0), 1.0)
             if _certificate(R, P, kind, v, opts.verify_tol)[2]:
                 return _Solved(
-                    PassivityStatus.OPTIMAL, v, P,
+                    PassivityStatus.OPTIMAL,
+                    v,
+                    P,
                     f"solver {opts.solver} reported reduced accuracy on the {kind} LMI; its "
                     f"storage matrix was verified in numpy at {kind} = {v:.9g} (normalised), "
                     "a proven lower bound"

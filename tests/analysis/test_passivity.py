@@ -2,6 +2,8 @@
 cantilever, indices as the values where passivity flips, certificates re-checked in original
 units, frequency-domain cross-checks on dense grids, MIMO, bad input, solver failure."""
 
+from pathlib import Path
+
 import control
 import numpy as np
 import pytest
@@ -308,3 +310,45 @@ def test_level_crossings_next_to_the_value_at_infinity():
         grid = w[1:][np.diff(np.sign(re - c)) != 0]
         assert grid.size == 1  # one crossing in [0, 40]; the other at w ~ 1e5-1e6
         assert np.min(np.abs(np.abs(xs) - grid[0])) < 1e-3
+
+
+@pytest.mark.parametrize(("sample", "point"), [(3034, "contact"), (3004, "contact")])
+def test_sweep_user_port_rho_is_the_frequency_domain_minimum(sample, point):
+    # Independent second algorithm: for a SISO port, u y >= rho y^2 for all signals iff
+    # Re G(jw) >= rho |G(jw)|^2, i.e. rho = min over w of Re 1/G(jw) (a dense log grid of
+    # the normalised realisation, refined by Brent). Two user ports of the robustness
+    # sweep (analyses/robustness.toml, samples 3034 and 3004 at contact: 8 states, D = 0)
+    # whose rho LMIs ended "reduced accuracy" with Clarabel's default settings, both
+    # solves: the verified rho was then 4.6e-4 and 5.0e-5 (relative) low. The verified rho
+    # is a lower bound (certificate) within 1e-5 of the minimum.
+    from scipy.optimize import minimize_scalar
+
+    from nanoctl.analysis.chain import _on_continuous
+    from nanoctl.analysis.lti import matrices
+    from nanoctl.analysis.scaling import normalize_matrices
+    from nanoctl.linearize import user_port
+    from nanoctl.models.chain import DirectChain
+    from nanoctl.sweeps import apply_sample, draw, load_spec
+
+    spec = load_spec(Path(__file__).resolve().parents[2] / "analyses" / "robustness.toml")
+    params = apply_sample(spec, draw(spec, sample))
+    chain, chain_c = DirectChain(params), DirectChain(params, rtws="continuous")
+    G = user_port(chain_c, _on_continuous(chain_c, chain.operating_point(point)))
+    r = passivity_indices(G)
+    assert r.output_feedback_status == PassivityStatus.OPTIMAL and r.is_passive is True
+
+    Rn, _t, _w0, su, sy = normalize_matrices(matrices(G, "G"), io="scalar")
+
+    def re_inverse(log_w: float) -> float:
+        s = 1j * 10.0**log_w
+        g = Rn.C @ np.linalg.solve(s * np.eye(Rn.n) - Rn.A, Rn.B) + Rn.D
+        return float((1.0 / g[0, 0]).real)
+
+    log_w = np.linspace(-6.0, 6.0, 12001)
+    values = np.array([re_inverse(x) for x in log_w])
+    k = int(np.argmin(values))
+    assert 0 < k < log_w.size - 1  # an interior minimum
+    best = minimize_scalar(re_inverse, bracket=(log_w[k - 1], log_w[k], log_w[k + 1]), tol=1e-12)
+    rho_ref = min(best.fun, values[k]) * float(su[0] / sy[0])
+    assert r.output_feedback <= rho_ref * (1.0 + 1e-9)
+    assert r.output_feedback == pytest.approx(rho_ref, rel=1e-5)
