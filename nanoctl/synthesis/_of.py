@@ -19,8 +19,8 @@ tolerances would reach them: if it would not, that solve is skipped (it would fa
 same iterate) and the plan moves on. Measured on the 70 plants of benchmarks/synthesis.py:
 32 designs take a single solve (before: 11; most singular plants took two, the first solve
 and a refinement), 130 direct Clarabel solves in all (before: 152), and every achieved norm
-within 3e-6 of the earlier design's except TF1 (+2.1e-4) and NN11 (+1.6e-3, still 0.7 %
-below dkpy's).
+within 3e-6 of the earlier design's except NN3 (-0.66 %), HE7 (-1.6e-5), TF1 (+2.1e-4) and
+NN11 (+1.6e-3, still 0.74 % below dkpy's).
 
 Reconstruction ladder (numerically careful reconstruction): an interior-point solution at
 the optimum sits on the boundary of the LMI set, where ``I - X Y`` is close to singular and
