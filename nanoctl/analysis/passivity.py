@@ -263,15 +263,16 @@ _CLARABEL_RHO_SETTINGS: dict[str, float] = {
     "static_regularization_constant": 1e-7,
     "max_step_fraction": 0.95,
 }
-"""Clarabel settings of the rho KYP solves (defaults 1e-8 and 0.99). Measured on the rho LMI of
-the sweep's user port (8 states, D = 0, eliminated), 2 x 80 operating points of
-analyses/robustness.toml, against rho = min over w of Re 1/G(j w) (dense grid + local
-refinement): with the defaults 70 % of the first solves end "reduced accuracy" and are
-re-solved (1.7 solves per point), the verified rho up to 4.6e-4 (relative) low; with these
-settings 156 of 160 first solves end "optimal" (1.03 solves per point), every verified rho
-within 2.2e-5 of the reference (4.6e-6 on the optimal ones). Either setting alone, or
-other values, measured worse (a larger regularisation, 1e-6, reports "optimal" at a rho
-1.5e-3 low). Every index is still verified in numpy before it is used."""
+"""Clarabel settings of the rho KYP solves (defaults 1e-8 and 0.99). Measured on the rho LMI
+of the sweep's user port (8 states, D = 0, eliminated) of analyses/robustness.toml: with the
+defaults 70 % of the first solves end "reduced accuracy" and are re-solved with the other
+P >= 0 choice (1.7 solves per point, 2 x 80 points); with these settings 156 of 160 end
+"optimal" (1.03 solves per point). Against rho = min over w of Re 1/G(j w) (dense grid and
+Brent, 997 points of the 500 committed samples) the verified rho is at most 4.8e-5
+(relative) low, 23 points more than 1e-5 low, none above; with the defaults 1.6e-4 low,
+380 points more than 1e-5 low. Either setting alone, or other values, measured worse (a
+larger regularisation, 1e-6, reports "optimal" at a rho 1.5e-3 low). Every index is still
+verified in numpy before it is used."""
 
 
 @dataclass(frozen=True)
