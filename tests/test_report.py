@@ -21,9 +21,10 @@ COMMITTED = ROOT / "reports" / "default"
 # build) and absolute 1e-18 for quantities that are numerically zero (rest forces ~1e-17 N,
 # a defective pole at ~1e-17 1/s).
 RTOL, ATOL = 1e-6, 1e-18
-# Simulations: event times and extremes to 1e-3 relative (the simulator's accuracy at its
-# default rtol 1e-6 over a 60 s run, README benchmark: 1.6e-4 RMS); integrator step counts are
-# not compared (a faster integrator is not a stale report).
+# Simulations: event times and extremes to 1e-3 relative (loose on purpose: the simulator's
+# accuracy at its default rtol 1e-6 over a 60 s run is 9.5e-7 RMS of range by the README
+# benchmark, 1.6e-4 in session 2, and a report made with either is current); integrator step
+# counts are not compared (a faster integrator is not a stale report).
 SIM_RTOL, SIM_SKIP = 1e-3, {"n_steps", "n_rejected"}
 # Passivity indices come from LMI solves: relative 1e-4 (the solver's accuracy in the
 # normalised problem); their certificates (storage matrices) are not unique and the LMI
