@@ -291,7 +291,7 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
     lo = float(w.min()) if w.size else 1.0
     hi = float(w.max()) if w.size else 1.0
     low = [lo * 1e-4]
-    if lam.size and np.any(np.abs(lam) <= 1e-8 * max(1.0, float(np.max(np.abs(lam))))):
+    if _has_pole_at_zero(view):
         # a pole at (or numerically at) zero: |L| grows without bound at low frequency and
         # a gain crossover may lie far below the other poles (measured: 3e-5 times the
         # slowest nonzero pole of an AFM-EVM loop in free space)
