@@ -235,15 +235,27 @@ def maximize_over_frequency(
         best, w_best = float(v[j]), float(mids[j])
         bracket = (float(xs[j]), float(xs[j + 1]))
     if bracket is not None and np.isfinite(w_best) and bracket[1] > bracket[0]:
-        res = minimize_scalar(
-            lambda x: -float(f(np.array([x]))[0]),
-            bounds=bracket,
-            method="bounded",
-            options={"xatol": 1e-14 * max(1.0, abs(w_best))},
-        )
-        if res.success and -res.fun > best:
-            best, w_best = float(-res.fun), float(res.x)
+        best, w_best = _polish(f, bracket, best, w_best)
     return _grid_completion(f, w, best, w_best, rtol, atol)
+
+
+def _polish(
+    f: Callable[[np.ndarray], np.ndarray],
+    bracket: tuple[float, float],
+    best: float,
+    w_best: float,
+) -> tuple[float, float]:
+    """The maximum of f in ``bracket`` by a bounded scalar search, kept only if it improves
+    on ``best`` (attained at ``w_best``)."""
+    res = minimize_scalar(
+        lambda x: -float(f(np.array([x]))[0]),
+        bounds=bracket,
+        method="bounded",
+        options={"xatol": 1e-14 * max(1.0, abs(w_best))},
+    )
+    if res.success and -res.fun > best:
+        return float(-res.fun), float(res.x)
+    return best, w_best
 
 
 GRID_POINTS_PER_DECADE = 40
@@ -279,13 +291,4 @@ def _grid_completion(
     if not vals[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
         return best, w_best
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-    best, w_best = float(vals[k]), float(grid[k])
-    res = minimize_scalar(
-        lambda x: -float(f(np.array([x]))[0]),
-        bounds=(min(a, b), max(a, b)),
-        method="bounded",
-        options={"xatol": 1e-14 * max(1.0, abs(w_best))},
-    )
-    if res.success and -res.fun > best:
-        best, w_best = float(-res.fun), float(res.x)
-    return best, w_best
+    return _polish(f, (min(a, b), max(a, b)), float(vals[k]), float(grid[k]))
