@@ -403,6 +403,20 @@ def _default_workers() -> int:
         return os.cpu_count() or 1
 
 
+# Worker housekeeping a sweep does not need, off or slowed down on the default cluster:
+# measured (200 samples, 1 worker, quiet 2-core machine, 3 runs each) 59-61 ms of CPU per
+# linear sample against 64-69 ms with dask's defaults (the statistical profiler samples
+# every thread's stack every 10 ms; the event-loop tick, system and memory monitors wake
+# every 20-500 ms and take the GIL from the computing thread); the same samples cost
+# 52-56 ms in a plain process. A cluster given by --scheduler keeps its own configuration.
+_QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 def local_cluster(workers: int | None = None) -> Any:
     """The default cluster: ``distributed.LocalCluster`` of worker processes on loopback.
 
@@ -431,20 +445,6 @@ def local_cluster(workers: int | None = None) -> Any:
             dashboard_address=":0",
             silence_logs=logging.ERROR,
         )
-
-
-# Worker housekeeping a sweep does not need, off or slowed down on the default cluster:
-# measured (200 samples, 1 worker, quiet 2-core machine, 3 runs each) 59-61 ms of CPU per
-# linear sample against 64-69 ms with dask's defaults (the statistical profiler samples
-# every thread's stack every 10 ms; the event-loop tick, system and memory monitors wake
-# every 20-500 ms and take the GIL from the computing thread); the same samples cost
-# 52-56 ms in a plain process. A cluster given by --scheduler keeps its own configuration.
-_QUIET_WORKERS = {
-    "distributed.worker.profile.enabled": False,
-    "distributed.admin.tick.interval": "1s",
-    "distributed.admin.system-monitor.interval": "5s",
-    "distributed.worker.memory.monitor-interval": "1s",
-}
 
 
 @contextlib.contextmanager
