@@ -96,6 +96,10 @@ _CVXPY_STATUS: dict[str, SynthesisStatus] = {
 }
 
 
+_KKT_SOLVERS = ("faer", "qdldl")
+"""Clarabel direct KKT solvers offered by :attr:`SolverOptions.kkt_solver`."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class SolverOptions:
     """Options of every synthesis function (keyword-only, frozen; an unknown option raises
@@ -149,6 +153,13 @@ class SolverOptions:
         gap 1e-7, 0.0443 at 1e-9; NN12 6.2977 and 6.2930), and pushing further sometimes
         breaks the reconstruction (DIS4, AC8), hence the fallback. False: the requested
         tolerances only.
+    kkt_solver : str
+        Clarabel's direct linear solver for its KKT systems (``direct_solve_method``):
+        "faer" (default; supernodal, run on one thread) or "qdldl". Clarabel's iterates do
+        not depend on it (only the rounding), and the dense blocks that the semidefinite
+        cones put in the KKT matrix are factorised faster by faer: measured on COMPleib HE3
+        (44 iterations) 6.3 ms per iteration against 8.1 ms with qdldl, AC6 5.7 against
+        7.0, with the same iterates and objective. Only used with ``solver="CLARABEL"``.
     """
 
     solver: str = "CLARABEL"
@@ -163,6 +174,7 @@ class SolverOptions:
     coupling_margin: float = 1e-6
     retry: bool = True
     refine: bool = True
+    kkt_solver: str = "faer"
 
     def __new__(cls, *args: object, **kwargs: object) -> SolverOptions:
         if args:
@@ -209,6 +221,10 @@ class SolverOptions:
                     "a margin below the tolerance accepts infeasible points (e.g. an unstable "
                     "closed loop); choose strictness > tolerance (default 10x)"
                 )
+        if self.kkt_solver not in _KKT_SOLVERS:
+            raise NanoctlValueError(
+                f"kkt_solver = {self.kkt_solver!r}; expected one of {', '.join(_KKT_SOLVERS)}"
+            )
         for name in ("verbose", "normalise", "raw_fallback", "retry", "refine"):
             if not isinstance(getattr(self, name), bool):
                 raise NanoctlValueError(f"{name} = {getattr(self, name)!r}; expected a bool")
@@ -254,6 +270,8 @@ class SolverOptions:
                 tol_infeas_abs=tol,
                 tol_infeas_rel=tol,
                 max_iter=self.max_iter,
+                direct_solve_method=self.kkt_solver,
+                max_threads=1,  # one thread: the machine's cores go to parallel designs
             )
         elif self.solver == "SCS":
             kw.update(eps_abs=tol, eps_rel=gap, max_iters=max(self.max_iter, 10000))

@@ -64,9 +64,13 @@ def test_compiled_lmis_equal_the_numpy_blocks_at_random_points(dt):
         np.testing.assert_allclose(b - Acsc @ x, want, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["AC17", "HE2", "REA2"])
+@pytest.mark.parametrize("name", ["AC17", "AC2", "REA2"])
 def test_direct_clarabel_optimum_equals_the_cvxpy_one(name):
-    """The same LMI through cvxpy (its own compilation) reaches the same gamma."""
+    """The same LMI through cvxpy (its own compilation) reaches the same gamma, to the
+    duality-gap tolerance (1e-7; measured 1e-10 on these regular plants). Singular plants are
+    left out on purpose: their optimum is only approached and where Clarabel stops depends on
+    the last bits (measured on COMPleib HE2: a one-ulp change in two coefficients of the
+    direct compilation moves its optimum by 2.7e-4, and so does the KKT solver)."""
     P, nmeas, ncon = compleib(name)
     npl = _npl(P, nmeas, ncon)
     prob, _ = _sgc.hinf_conic(npl, MARGIN, COUPLING)
@@ -81,7 +85,7 @@ def test_direct_clarabel_optimum_equals_the_cvxpy_one(name):
     ref.solve(**opts.solver_kwargs())
     assert ref.status == "optimal"
     print(f"{name}: direct {res.objective:.10g}, cvxpy {ref.value:.10g}")
-    assert res.objective == pytest.approx(ref.value, rel=1e-5)
+    assert res.objective == pytest.approx(ref.value, rel=1e-7)
 
 
 def test_refinement_lowers_the_norm_on_a_singular_plant_and_never_raises_it():
