@@ -146,22 +146,21 @@ class AffineLmi:
         """(C, f0): ``svec(F(x)) = f0 + C x`` (upper triangle, column-major, off-diagonal
         entries times sqrt 2)."""
         m = self.m
-        C = sp.csr_matrix(
-            (
-                np.concatenate(self._vals) if self._vals else np.zeros(0),
-                (
-                    np.concatenate(self._rows) if self._rows else np.zeros(0, int),
-                    np.concatenate(self._cols) if self._cols else np.zeros(0, int),
-                ),
-            ),
-            shape=(m * m, self.layout.size),
-        )
-        # upper triangle i <= j, column-major: (0,0), (0,1), (1,1), (0,2), ...
-        j = np.repeat(np.arange(m), np.arange(1, m + 1))
-        i = np.arange(j.size) - j * (j + 1) // 2
-        scale = np.where(i == j, 1.0, _SQRT2)
-        Cs = sp.diags(scale) @ C[i + j * m, :]
-        return sp.csr_matrix(Cs), scale * self.F0[i, j]
+        rows = np.concatenate(self._rows) if self._rows else np.zeros(0, int)
+        cols = np.concatenate(self._cols) if self._cols else np.zeros(0, int)
+        vals = np.concatenate(self._vals) if self._vals else np.zeros(0)
+        # keep the upper triangle i <= j; its column-major position (0,0), (0,1), (1,1),
+        # (0,2), ... is j (j + 1) / 2 + i; duplicates are summed by the COO conversion
+        i, j = rows % m, rows // m
+        up = i <= j
+        i, j = i[up], j[up]
+        vals = np.where(i == j, 1.0, _SQRT2) * vals[up]
+        C = sp.coo_matrix(
+            (vals, (j * (j + 1) // 2 + i, cols[up])), shape=(m * (m + 1) // 2, self.layout.size)
+        ).tocsr()
+        jj = np.repeat(np.arange(m), np.arange(1, m + 1))
+        ii = np.arange(jj.size) - jj * (jj + 1) // 2
+        return C, np.where(ii == jj, 1.0, _SQRT2) * self.F0[ii, jj]
 
 
 @dataclass
