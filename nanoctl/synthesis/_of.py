@@ -293,9 +293,10 @@ def _standard(
 ) -> _Candidate | SynthesisResult:
     """The design at the solver tolerance (times ``relax``): first solve, reconstruction and
     the ladder if verification fails; then the refinement solve (:func:`_refine`, the better
-    verified controller kept) if the first certificate is large and the refinement's
-    iteration limit is below ``refine_below``, the iterations of a tight solve that gave no
-    verified controller (0: none). The refinement is the tight solve stopped earlier
+    verified controller kept) if the first certificate is large and ``refine_below``, the
+    iterations of a tight solve that gave no verified controller, is not 0 (none), and the
+    refinement's limit (:func:`_refine_limit`, below ``refine_below``) exceeds the first
+    solve's iterations. The refinement is the tight solve stopped earlier
     (Clarabel is deterministic): with a limit at or above the tight solve's iterations it
     would repeat it; stopped earlier it can end "almost solved" where the tight solve ran on
     to a worse point (measured: COMPleib AC8, raw plant, 91 iterations 1.61739, 100 not
@@ -357,9 +358,10 @@ def _standard(
     if (
         solved_by_conic
         and _approached(values)
-        and _refine_limit(opts, first_iterations) < refine_below
+        and refine_below > 0
+        and _refine_limit(opts, first_iterations, refine_below) > first_iterations
     ):
-        ref = _refine(npl, spec, opts, attempt, conic_cache, first_iterations, opt_n)
+        ref = _refine(npl, spec, opts, attempt, conic_cache, first_iterations, opt_n, refine_below)
         if ref is not None:
             out_r, opt_r, solver_r = ref
             solver_time += solver_r
@@ -565,9 +567,22 @@ def _approached(values: _sgc.SgcValues | None) -> bool:
     return size >= REFINE_MIN_SIZE
 
 
-def _refine_limit(opts: SolverOptions, first_iterations: int) -> int:
-    """Iteration limit of the refinement solve (see :data:`REFINE_ITER_FACTOR`)."""
-    return min(opts.max_iter, REFINE_ITER_FACTOR * first_iterations + 10)
+REFINE_SHORT_OF_TIGHT = 5
+"""The refinement stops at least this many iterations before the tight solve whose last
+iterate failed verification (the same iterates, Clarabel being deterministic). Measured on
+COMPleib NN12 (faer KKT solver): the tight solve ends "solved" at iteration 83 with gamma
+6.29389 and a controller that destabilises the loop (reconstruction condition 2.4e10);
+stopped at 45, 50, ..., 80 iterations it gives verified controllers, 6.29492 to 6.29394."""
+
+
+def _refine_limit(opts: SolverOptions, first_iterations: int, tight_iterations: int) -> int:
+    """Iteration limit of the refinement solve (see :data:`REFINE_ITER_FACTOR` and
+    :data:`REFINE_SHORT_OF_TIGHT`)."""
+    return min(
+        opts.max_iter,
+        REFINE_ITER_FACTOR * first_iterations + 10,
+        tight_iterations - REFINE_SHORT_OF_TIGHT,
+    )
 
 
 def _refine(
@@ -578,13 +593,14 @@ def _refine(
     cache: dict,
     first_iterations: int,
     first_opt: dict[str, float],
+    tight_iterations: int,
 ) -> tuple[_Attempt, dict[str, float], float] | None:
     """The refinement solve of :attr:`SolverOptions.refine`: the verified attempt from the
     LMI at the tighter tolerances, its bounds and the solver time; None if the solve is not
     optimal or the controller fails its verification (no ladder: the first design stands)."""
     prob, lay = _conic_problem(npl, spec, opts, 1.0, cache)
     settings = opts.clarabel_settings(refine=True)
-    settings["max_iter"] = _refine_limit(opts, first_iterations)
+    settings["max_iter"] = _refine_limit(opts, first_iterations, tight_iterations)
     res = prob.solve(settings, almost_solved=True)
     if res.status != "optimal" or res.x is None:
         return None
