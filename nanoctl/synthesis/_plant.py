@@ -243,6 +243,20 @@ def _balanced_pair(A: np.ndarray, B: np.ndarray, dual: bool) -> tuple[np.ndarray
     return (At, B / t[:, None]) if not dual else (At, B * t[None, :])
 
 
+def _cluster_means(lam: np.ndarray, tol: float) -> list[complex]:
+    """The eigenvalues with each cluster (members within ``tol`` of the cluster's first)
+    replaced by its mean, once."""
+    out: list[complex] = []
+    used = np.zeros(lam.size, bool)
+    for i in range(lam.size):
+        if used[i]:
+            continue
+        near = (np.abs(lam - lam[i]) <= tol) & ~used
+        used |= near
+        out.append(complex(np.mean(lam[near])))
+    return out
+
+
 def pbh_reason(
     A: np.ndarray,
     B: np.ndarray,
@@ -251,17 +265,24 @@ def pbh_reason(
     *,
     what: str = "u",
     dual: bool = False,
-    rtol: float = 1e-8,
+    rtol: float = 1e-10,
 ) -> str:
     """A reason why no feedback can place the poles: modes of A outside the region (or
     unstable, if no region) that are uncontrollable from B (PBH rank test), or with
     ``dual=True`` unobservable from C = B (then pass B = C).
 
-    Returns "" if there is none. The pair is first balanced (diagonal similarity); modes count
-    as uncontrollable if the smallest singular value of ``[A - p I, B]`` is below ``rtol``
-    times the norm of ``[A, B]`` (1e-8: a repeated, defective eigenvalue is computed only to
-    about sqrt(eps) relative, and so is that singular value; measured on COMPleib PAS, whose
-    double pole at 0 is uncontrollable: 5.8e-9).
+    Returns "" if there is none. The pair is first balanced (diagonal similarity); a mode
+    counts as uncontrollable if the smallest singular value of ``[A - p I, B]`` is below
+    ``rtol`` times the norm of ``[A, B]``. A repeated, defective eigenvalue is computed only
+    to about ``eps^(1/k)`` (a double integrator's poles come out at +-1e-8), which would put
+    a singular value of that size in the test; the mean of such a cluster is accurate to
+    rounding, so the test is made at the cluster's mean (eigenvalues within 1e-6 relative of
+    each other), where an uncontrollable mode gives a singular value at the rounding level.
+    The tolerance is therefore tight (1e-10): the verdict "no controller can move them" is
+    only given when it is certain; a weakly controllable mode goes to the LMI, whose result
+    is verified. Measured on COMPleib PAS, whose double pole at 0 is controllable through a
+    B2 entry of -3.4e-7 against A entries of 2.7e5: 5.8e-9 at the exact pole (the earlier
+    test at 1e-8 called it uncontrollable; nanoctl's hinf then designs gamma 7.2e-5).
     """
     n = A.shape[0]
     if n == 0:
@@ -274,7 +295,7 @@ def pbh_reason(
     # eigenvalues on the boundary count as outside, with a margin for the rounding of
     # repeated eigenvalues (a double integrator's poles come out at +-1e-8)
     eig_tol = 1e-6 * max(1.0, float(np.max(np.abs(lam))))
-    for p in lam:
+    for p in _cluster_means(lam, eig_tol):
         if region is not None:
             outside = bool(region_margin(region, p)[0] > -eig_tol)
         elif dt is None:
@@ -285,8 +306,11 @@ def pbh_reason(
             continue
         Ms = np.hstack([A - p * np.eye(n), B]) if not dual else np.vstack([A - p * np.eye(n), B])
         smin = float(np.linalg.svd(Ms, compute_uv=False)[-1])
-        if smin <= rtol * scale and not any(abs(p - q) < 1e-9 * max(1, abs(p)) for q in bad):
-            bad.append(complex(p))
+        if smin <= rtol * scale:
+            # parts at the rounding level of the cluster mean are reported as 0
+            re = p.real if abs(p.real) > eig_tol * 1e-3 else 0.0
+            im = p.imag if abs(p.imag) > eig_tol * 1e-3 else 0.0
+            bad.append(complex(re, im))
     if not bad:
         return ""
     where = f"outside the required pole region {region}" if region is not None else "unstable"
@@ -294,7 +318,7 @@ def pbh_reason(
     plane = "z" if dt is not None else "s"
     return (
         f"the plant has mode(s) {kind} (PBH rank test) that are {where}: "
-        + ", ".join(f"{plane} = {p:.6g}" for p in bad)
+        + ", ".join(f"{plane} = {p.real if p.imag == 0 else p:.6g}" for p in bad)
         + "; no controller can move them"
     )
 

@@ -81,8 +81,24 @@ def bilinear_to_continuous(P: control.StateSpace) -> control.StateSpace:
 
 
 def closed_loop(P: control.StateSpace, K: control.StateSpace, nmeas: int, ncon: int):
-    """Closed loop by python-control's lft (positive feedback), independent of nanoctl's."""
-    return P.lft(K, ncon, nmeas)
+    """Closed loop by python-control's lft (positive feedback), independent of nanoctl's.
+    python-control refuses a high-gain controller (|Dk| ~ 1e11, COMPleib PAS) as "not
+    well-posed to working precision" even when D22 = 0, where the interconnection needs no
+    inversion; then the textbook formulas for D22 = 0 are used."""
+    try:
+        return P.lft(K, ncon, nmeas)
+    except ValueError:
+        A, B, C, D = (np.asarray(M, float) for M in (P.A, P.B, P.C, P.D))
+        nw, nz = B.shape[1] - ncon, C.shape[0] - nmeas
+        if np.any(D[nz:, nw:]):
+            raise
+        B1, B2, C1, C2 = B[:, :nw], B[:, nw:], C[:nz], C[nz:]
+        D11, D12, D21 = D[:nz, :nw], D[:nz, nw:], D[nz:, :nw]
+        Ak, Bk, Ck, Dk = (np.asarray(M, float) for M in (K.A, K.B, K.C, K.D))
+        Acl = np.block([[A + B2 @ Dk @ C2, B2 @ Ck], [Bk @ C2, Ak]])
+        Bcl = np.vstack([B1 + B2 @ Dk @ D21, Bk @ D21])
+        Ccl = np.hstack([C1 + D12 @ Dk @ C2, D12 @ Ck])
+        return control.ss(Acl, Bcl, Ccl, D11 + D12 @ Dk @ D21, P.dt)
 
 
 def is_stable(A: np.ndarray, dt: float | None) -> bool:

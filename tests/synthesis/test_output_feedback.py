@@ -195,6 +195,28 @@ def test_unstabilisable_plant_is_infeasible_and_undetectable_too():
     assert r2.status == SynthesisStatus.INFEASIBLE and "unobservable" in r2.reason
 
 
+def test_pbh_verdict_on_defective_and_weakly_controllable_modes():
+    """An uncontrollable double pole at 0 (a Jordan block, hidden by a similarity so that its
+    computed eigenvalues split to about +-1e-8) is infeasible; COMPleib PAS, whose double pole
+    at 0 is controllable only through a B2 entry of -3.4e-7 against A entries of 2.7e5, is
+    not: it gets a verified controller (dkpy's LMI controller stabilises it too)."""
+    from nanoctl.synthesis._plant import pbh_reason
+
+    rng = np.random.default_rng(7)
+    A0 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    B0 = np.array([[0.0], [0.0], [1.0]])
+    T = rng.standard_normal((3, 3)) + 3 * np.eye(3)
+    A, B = np.linalg.solve(T, A0 @ T), np.linalg.solve(T, B0)
+    assert np.max(np.abs(np.linalg.eigvals(A)[np.abs(np.linalg.eigvals(A)) < 0.5])) > 1e-10
+    why = pbh_reason(A, B, None, None)
+    assert "uncontrollable" in why and "s = 0;" in why
+    P, nmeas, ncon = compleib("PAS")
+    part_B2 = np.asarray(P.B)[:, -ncon:]
+    assert pbh_reason(np.asarray(P.A), part_B2, None, None) == ""
+    r = hinf(P, nmeas, ncon)
+    _check_controller(P, r, nmeas, ncon)
+
+
 def test_controller_json_reload_gives_the_same_closed_loop():
     P = msd_generalised()
     r = hinf(P, 1, 1)
