@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 from scipy.special import ndtri
-from scipy.stats import beta, spearmanr
+from scipy.stats import beta, rankdata, spearmanr
 
 from .._atomic import write_text
 from ..errors import NanoctlValueError
@@ -288,6 +288,29 @@ def _spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(spearmanr(x[ok], y[ok]).statistic)
 
 
+def _spearman_many(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``[_spearman(X[:, j], y) for j]``: the Pearson correlation of the ranks, for all the
+    columns without NaN at once (the ranks of the rows where y is not NaN taken once per
+    column, not once per column and threshold; the same values as scipy's ``spearmanr`` to
+    rounding); a column with NaN goes through :func:`_spearman`."""
+    out = np.full(X.shape[1], math.nan)
+    clean = ~np.isnan(X).any(axis=0)
+    for j in np.flatnonzero(~clean):
+        out[j] = _spearman(X[:, j], y)
+    ok = ~np.isnan(y)
+    if ok.sum() < 3 or not clean.any() or np.unique(y[ok]).size < 2:
+        return out
+    Xr = rankdata(X[ok][:, clean], axis=0)
+    yr = rankdata(y[ok])
+    Xc, yc = Xr - Xr.mean(axis=0), yr - yr.mean()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = (yc @ Xc) / np.sqrt((Xc * Xc).sum(axis=0) * (yc @ yc))
+    # a constant column (all ranks equal) has no correlation
+    r[np.ptp(Xr, axis=0) == 0] = math.nan
+    out[clean] = np.clip(r, -1.0, 1.0)
+    return out
+
+
 def _probability(
     name: str,
     quantity: str,
@@ -352,6 +375,7 @@ def summarize(
     errors = Counter(s for s in status if s != "ok")
     pcols = [h for h in header if h.startswith(("param.", "derived."))]
     pvals = {h: _ranks_of(cols[h], spec, h) for h in pcols}
+    X = np.column_stack([pvals[h] for h in pcols]) if pcols else np.zeros((len(rows), 0))
     probs: list[ThresholdProbability] = []
     margins: dict[str, np.ndarray] = {}
     all_pass = np.ones(len(rows), dtype=bool)
@@ -360,7 +384,7 @@ def summarize(
     sens_t: list[Sensitivity] = []
     for t in thresholds:
         v = np.array([float(c) for c in cols[t.quantity]], dtype=float)
-        m = np.array([t.margin(x) for x in v])
+        m = t.margin(v)  # type: ignore[arg-type]  # elementwise on the array
         margins[t.name] = m
         any_nan |= np.isnan(v)
         passed = ~np.isnan(m) & (m >= 0)  # +inf (no crossover) meets a min
@@ -390,17 +414,16 @@ def summarize(
                 )
             )
         fail = (~passed).astype(float)
+        r_m, r_f = _spearman_many(X, m), _spearman_many(X, fail)
         ranked = sorted(
-            (
-                Sensitivity(h, t.name, _spearman(pvals[h], m), _spearman(pvals[h], fail))
-                for h in pcols
-            ),
+            (Sensitivity(h, t.name, float(r_m[j]), float(r_f[j])) for j, h in enumerate(pcols)),
             key=lambda s: -abs(s.rho_margin) if math.isfinite(s.rho_margin) else 0.0,
         )
         sens_t.extend(ranked)
     fail_all = (~all_pass).astype(float)
+    r_all = _spearman_many(X, fail_all)
     sens_all = sorted(
-        (Sensitivity(h, "all", math.nan, _spearman(pvals[h], fail_all)) for h in pcols),
+        (Sensitivity(h, "all", math.nan, float(r_all[j])) for j, h in enumerate(pcols)),
         key=lambda s: -abs(s.rho_failure) if math.isfinite(s.rho_failure) else 0.0,
     )
     nominal_all = all(p.nominal_pass for p in probs)
@@ -527,12 +550,21 @@ def _figures(
         fin = v[np.isfinite(v)]
         n_inf = int(np.isinf(v).sum())
         top = [s for s in summary.ranking(p.name) if math.isfinite(s.rho_margin)][:_N_SCATTER]
-        fig, axes = plt.subplots(
-            1, 1 + len(top), figsize=(4.0 * (1 + len(top)), 3.2), squeeze=False
+        k = 1 + len(top)
+        fig, axes = plt.subplots(1, k, figsize=(4.0 * k, 3.2), squeeze=False)
+        # fixed margins instead of tight_layout (which draws every figure once more to
+        # measure it: half the figures' time on a 10 000-sample sweep), in inches so that
+        # every panel width gets the same room for its labels
+        fig.subplots_adjust(
+            left=0.62 / (4.0 * k),
+            right=1.0 - 0.12 / (4.0 * k),
+            bottom=0.15,
+            top=0.83,
+            wspace=0.25,
         )
         ax = axes[0, 0]
         if fin.size:
-            ax.hist(fin, bins=40, color="0.6")
+            ax.hist(fin, bins=40, color="0.6", histtype="stepfilled")  # one patch, not 40
         ax.axvline(p.bound, color="C3", label=f"threshold {p.bound:g}")
         if math.isfinite(p.nominal_value):  # an infinite nominal has no line
             ax.axvline(p.nominal_value, color="C0", ls="--", label="nominal")
@@ -540,20 +572,22 @@ def _figures(
         ax.set_ylabel("samples")
         extra = f", {n_inf} infinite (not drawn)" if n_inf else ""
         ax.set_title(f"{p.name}\nP = {p.probability:.3f}{extra}", fontsize=9)
+        if top:
+            # the scatters' key, in this legend: a legend placed "best" over thousands of
+            # scatter points costs more than drawing them
+            for label, color in (("met", "C0"), ("missed", "C3")):
+                ax.scatter([], [], s=4, color=color, label=f"{label} (scatter)")
         ax.legend(fontsize=7)
-        passed = ~np.isnan(v) & (
-            np.array([(x - p.bound) if p.sense == "min" else (p.bound - x) for x in v]) >= 0
-        )
+        margin = (v - p.bound) if p.sense == "min" else (p.bound - v)
+        passed = ~np.isnan(v) & (margin >= 0)
         for ax, s in zip(axes[0, 1:], top, strict=True):
             x = _ranks_of(cols[s.parameter], spec, s.parameter)
             vp = np.where(np.isfinite(v), v, np.nan)  # infinite values are not drawn
-            ax.scatter(x[passed], vp[passed], s=4, color="C0", label="met")
-            ax.scatter(x[~passed], vp[~passed], s=4, color="C3", label="missed")
+            ax.scatter(x[passed], vp[passed], s=4, color="C0")
+            ax.scatter(x[~passed], vp[~passed], s=4, color="C3")
             ax.axhline(p.bound, color="C3", lw=0.8)
             ax.set_xlabel(s.parameter, fontsize=8)
             ax.set_title(f"rho = {s.rho_margin:+.2f}", fontsize=9)
-            ax.legend(fontsize=7)
-        fig.tight_layout()
         name = f"figures/threshold_{i:02d}.png"
         fig.savefig(out / name, dpi=90, metadata=meta)
         plt.close(fig)
