@@ -695,3 +695,56 @@ def test_a_two_worker_analyze_sweep_reproduces_the_committed_rows(cluster, tmp_p
     committed = (ROOT / "reports" / "robustness" / "samples.csv").read_text().splitlines()
     assert new[0] == committed[0] and len(new) == 9
     assert new[1:] == committed[1:9]
+
+
+def test_the_direct_rho_lmi_is_cvxpys_problem_bit_for_bit():
+    # the batch path's rho LMI (user port, D = 0, eliminated) goes to Clarabel without cvxpy
+    # (nanoctl.analysis._kyp_conic): the same matrices, sparsity pattern included, hence the
+    # same solve and the same rho and P bit for bit
+    import warnings
+
+    import cvxpy as cp
+
+    from nanoctl.analysis import passivity as pa
+    from nanoctl.analysis._kyp_conic import rho_problem_data, solve_rho_eliminated
+    from nanoctl.analysis.chain import _on_continuous
+    from nanoctl.analysis.lti import matrices
+    from nanoctl.analysis.scaling import normalize_matrices
+    from nanoctl.linearize import user_port
+    from nanoctl.models.chain import DirectChain
+
+    spec = load_spec(ROOT / "analyses" / "robustness.toml")
+    n_solved = 0
+    for i in (0, 3):
+        params = apply_sample(spec, draw(spec, i))
+        chain, chain_c = DirectChain(params), DirectChain(params, rtws="continuous")
+        for name in ("contact", "adhesion_limit"):
+            op_c = _on_continuous(chain_c, chain.operating_point(name))
+            Rn = normalize_matrices(matrices(user_port(chain_c, op_c), "G"), io="scalar")[0]
+            assert not np.any(Rn.D)
+            for psd in (False, True):
+                lmi = pa._build_parametric("rho", Rn.n, Rn.m, True, psd)
+                CtC, z = Rn.C.T @ Rn.C, np.zeros((Rn.m, Rn.m))
+                values = {"A": Rn.A, "B": Rn.B, "C": Rn.C, "CtC": 0.5 * (CtC + CtC.T)}
+                values |= {"CtD": Rn.C.T @ Rn.D, "DtD": z, "He": z}
+                for k, v in values.items():
+                    lmi.params[k].value = v
+                data = lmi.problem.get_problem_data(cp.CLARABEL)[0]
+                Ac, b, q, _cones = rho_problem_data(Rn.A, Rn.B, Rn.C, psd)
+                ref = data["A"].tocsc()
+                assert np.array_equal(Ac.indptr, ref.indptr)
+                assert np.array_equal(Ac.indices, ref.indices)
+                assert np.array_equal(Ac.data, ref.data)
+                assert np.array_equal(b, data["b"]) and np.array_equal(q, data["c"])
+                lmi.P.value, lmi.index.value = None, None
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)
+                    lmi.problem.solve(
+                        solver="CLARABEL", warm_start=False, **pa._CLARABEL_RHO_SETTINGS
+                    )
+                d = solve_rho_eliminated(Rn.A, Rn.B, Rn.C, psd, pa._CLARABEL_RHO_SETTINGS)
+                assert d.status == lmi.problem.status
+                assert d.rho == float(lmi.index.value)
+                assert np.array_equal(d.P, lmi.P.value)
+                n_solved += 1
+    assert n_solved == 8

@@ -50,6 +50,7 @@ from nanoctl._blas import with_single_threaded_blas
 from nanoctl.analysis import _memo
 from nanoctl.analysis._hermitian import min_hermitian_eigenvalue
 from nanoctl.analysis._json import jsonable
+from nanoctl.analysis._kyp_conic import solve_rho_eliminated
 from nanoctl.analysis.lti import Realization, freqresp, matrices
 from nanoctl.analysis.scaling import normalize_matrices
 from nanoctl.errors import NanoctlValueError, NotStableError, SolverError
@@ -284,12 +285,32 @@ class _Solved:
 
 
 def _solve(
-    R: Realization, kind: str, opts: PassivityOptions, eliminate: bool, psd: bool = True
+    R: Realization,
+    kind: str,
+    opts: PassivityOptions,
+    eliminate: bool,
+    psd: bool = True,
+    direct: bool = False,
 ) -> _Solved:
     """Solve one KYP problem. ``psd=False`` drops the constraint P >= 0, which is implied
     by the upper-left block when A is strictly stable and the index term there is >= 0
-    (nu problems; rho >= 0): the solver then copes better with a singular optimal P."""
+    (nu problems; rho >= 0): the solver then copes better with a singular optimal P.
+    ``direct``: the continuous rho problem with D = 0 (eliminated) goes to Clarabel as
+    compiled by :mod:`nanoctl.analysis._kyp_conic` (the same conic problem as cvxpy's, bit
+    for bit, without cvxpy's per-solve overhead); other problems go through cvxpy."""
     n, m = R.n, R.m
+    clarabel = opts.solver.upper() == "CLARABEL"
+    settings = _CLARABEL_RHO_SETTINGS if clarabel and kind == "rho" else {}
+    if direct and clarabel and kind == "rho" and eliminate and R.dt is None:
+        try:
+            d = solve_rho_eliminated(R.A, R.B, R.C, psd, settings)
+        except RuntimeError as e:
+            raise SolverError(
+                f"solver {opts.solver} failed on the {kind} KYP LMI ({n} states, {m} "
+                f"channels): {e}; try PassivityOptions(solver='SCS') or check the system for "
+                "huge or tiny entries after normalisation"
+            ) from e
+        return _act_on(R, kind, opts, d.status, d.P, d.rho, True)
     CtC, DtD = R.C.T @ R.C, R.D.T @ R.D
     values = {
         "A": R.A,
@@ -319,8 +340,6 @@ def _solve(
             lmi.P.value = None
             if lmi.index is not None:
                 lmi.index.value = None
-            clarabel = opts.solver.upper() == "CLARABEL"
-            settings = _CLARABEL_RHO_SETTINGS if clarabel and kind == "rho" else {}
             lmi.problem.solve(solver=opts.solver, warm_start=False, **settings)
     except cp.error.SolverError as e:
         raise SolverError(
@@ -328,25 +347,46 @@ def _solve(
             f"{e}; try PassivityOptions(solver='SCS') or check the system for huge or tiny "
             "entries after normalisation"
         ) from e
-    st = lmi.problem.status
+    return _act_on(
+        R,
+        kind,
+        opts,
+        lmi.problem.status,
+        None if lmi.P.value is None else np.array(lmi.P.value),
+        None if lmi.index is None or lmi.index.value is None else float(lmi.index.value),
+        lmi.index is not None,
+    )
+
+
+def _act_on(
+    R: Realization,
+    kind: str,
+    opts: PassivityOptions,
+    st: str,
+    P_value: np.ndarray | None,
+    index_value: float | None,
+    has_index: bool,
+) -> _Solved:
+    """The :class:`_Solved` of a solver outcome (cvxpy's status string, the storage matrix
+    and index values when the solver left them)."""
     if st == cp.OPTIMAL:
-        value = float(lmi.index.value) if lmi.index is not None else 0.0
-        return _Solved(PassivityStatus.OPTIMAL, value, np.array(lmi.P.value), "")
+        value = float(index_value) if has_index else 0.0  # type: ignore[arg-type]
+        return _Solved(PassivityStatus.OPTIMAL, value, np.array(P_value), "")
     if st == cp.INFEASIBLE:
         return _Solved(PassivityStatus.INFEASIBLE, -np.inf, None, "")
     if st == cp.UNBOUNDED:
         return _Solved(PassivityStatus.OPTIMAL, np.inf, None, "")
     if (
         st == cp.OPTIMAL_INACCURATE
-        and lmi.P.value is not None
-        and (lmi.index is None or lmi.index.value is not None)
+        and P_value is not None
+        and (not has_index or index_value is not None)
     ):
         # reduced accuracy: keep the solution only as a proven bound, the index backed off
         # until the solver's storage matrix passes the numpy check (the LMI gets easier as
         # the index decreases, so a verified value is a lower bound on the true index)
-        P = np.array(lmi.P.value)
-        v0 = float(lmi.index.value) if lmi.index is not None else 0.0
-        steps = (0.0, 1e-9, 1e-7, 1e-5, 1e-3) if lmi.index is not None else (0.0,)
+        P = np.array(P_value)
+        v0 = float(index_value) if has_index else 0.0  # type: ignore[arg-type]
+        steps = (0.0, 1e-9, 1e-7, 1e-5, 1e-3) if has_index else (0.0,)
         for d in steps:
             v = v0 - d * max(abs(v0), 1.0)
             if _certificate(R, P, kind, v, opts.verify_tol)[2]:
@@ -369,7 +409,12 @@ def _solve(
 
 
 def _solve_robust(
-    R: Realization, kind: str, opts: PassivityOptions, eliminate: bool, psd: bool
+    R: Realization,
+    kind: str,
+    opts: PassivityOptions,
+    eliminate: bool,
+    psd: bool,
+    direct: bool = False,
 ) -> _Solved:
     """:func:`_solve`, retried with the other choice of the P >= 0 constraint when the
     solver fails or is inaccurate. Raises SolverError only if both attempts raise."""
@@ -378,7 +423,7 @@ def _solve_robust(
     bound: _Solved | None = None  # a verified bound from a reduced-accuracy solve
     for p in (psd, not psd):
         try:
-            sol = _solve(R, kind, opts, eliminate, p)
+            sol = _solve(R, kind, opts, eliminate, p, direct)
         except SolverError as e:
             errors.append(str(e))
             continue
@@ -403,11 +448,12 @@ def _solve_nonfatal(
     eliminate: bool,
     psd: bool,
     errors: list[str],
+    direct: bool = False,
 ) -> _Solved:
     """:func:`_solve_robust`, a solver failure recorded in ``errors`` and returned as an
     undetermined result (the caller raises if nothing at all could be decided)."""
     try:
-        return _solve_robust(R, kind, opts, eliminate, psd)
+        return _solve_robust(R, kind, opts, eliminate, psd, direct)
     except SolverError as e:
         errors.append(str(e))
         return _Solved(PassivityStatus.UNDETERMINED, np.nan, None, "")
@@ -593,7 +639,9 @@ def passivity_indices(
         Private (the batch analysis of sweeps): False skips the nu LMIs when the verdict is
         decided without them (a frequency witness, or the rho certificate); nu is then NaN
         (undetermined), rho and the verdict are what the full computation gives. When the
-        verdict needs them, the full computation is done.
+        verdict needs them, the full computation is done. The rho LMI of a continuous
+        system with D = 0 is then also solved without cvxpy (the same Clarabel problem,
+        compiled by :mod:`nanoctl.analysis._kyp_conic`: the same result, bit for bit).
 
     Returns
     -------
@@ -693,11 +741,13 @@ def passivity_indices(
         sol = _Solved(PassivityStatus.INFEASIBLE, -np.inf, None, "")
         notes.append(f"rho = -inf: {no_rho}")
     else:
-        sol = _solve_nonfatal(Rn, "rho", opts, eliminate, on_boundary, solver_errors)
+        sol = _solve_nonfatal(
+            Rn, "rho", opts, eliminate, on_boundary, solver_errors, direct=not _nu
+        )
     if sol.status == PassivityStatus.OPTIMAL and not on_boundary and not sol.value >= 0.0:
         # a negative rho puts +|rho| y'y in the upper-left block: P >= 0 is no longer
         # implied, impose it (storage functions are nonnegative)
-        sol = _solve_nonfatal(Rn, "rho", opts, eliminate, True, solver_errors)
+        sol = _solve_nonfatal(Rn, "rho", opts, eliminate, True, solver_errors, direct=not _nu)
     rho_status, rho_n, rho_P = sol.status, sol.value, sol.P
     if sol.note:
         notes.append(sol.note)
