@@ -672,18 +672,16 @@ def passivity_indices(
         tinv = 1.0 / _t
         return tinv[:, None] * P * tinv[None, :] * (su0 * sy0 / w0)
 
-    def make_cert(P: np.ndarray, kind: str, value_n: float, value: float) -> KypCertificate:
-        kmin, pmin, _ok = _certificate(Rn, P, kind, value_n, tol)
-        return KypCertificate(to_original_P(P), P, kmin, pmin, value)
-
     def checked(
         kind: str, status: PassivityStatus, value_n: float, P: np.ndarray | None, to_si: float
     ) -> tuple[PassivityStatus, float, KypCertificate | None]:
         """Re-verify an optimal index in numpy: (status, value, certificate)."""
         if status != PassivityStatus.OPTIMAL or P is None:
             return status, value_n, None
-        if _certificate(Rn, P, kind, value_n, tol)[2]:
-            return status, value_n, make_cert(P, kind, value_n, value_n * to_si)
+        kmin, pmin, ok = _certificate(Rn, P, kind, value_n, tol)  # once: check and record
+        if ok:
+            cert = KypCertificate(to_original_P(P), P, kmin, pmin, value_n * to_si)
+            return status, value_n, cert
         notes.append(f"the {kind} KYP certificate failed the numpy check")
         return PassivityStatus.UNDETERMINED, np.nan, None
 
