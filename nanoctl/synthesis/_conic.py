@@ -190,6 +190,7 @@ _STATUS = {
     "DualInfeasible": "unbounded",
     "AlmostDualInfeasible": "unbounded_inaccurate",
     "MaxIterations": "user_limit",
+    "Stalled": "optimal",  # stopped by ConicProblem.solve's stall rule (see there)
     "MaxTime": "user_limit",
 }
 
@@ -223,6 +224,7 @@ class ConicProblem:
         *,
         almost_solved: bool = False,
         watch: dict[str, float] | None = None,
+        stall: tuple[int, float] | None = None,
     ) -> ConicSolved:
         """Solve with these Clarabel settings. ``almost_solved``: report Clarabel's
         "AlmostSolved" (the reduced tolerances met) as optimal, for settings whose reduced
@@ -232,7 +234,11 @@ class ConicProblem:
         tolerance and both residuals below the feasibility tolerance). Clarabel's iterates do
         not depend on the tolerances, only its stopping does, so this says where, and
         whether, a solve at the watched tolerances would have stopped (checked on COMPleib:
-        the same iteration as that solve's on every plant)."""
+        the same iteration as that solve's on every plant). ``stall = (window, rtol)`` (with
+        ``watch``): stop once the watched tolerances are met and the primal objective has
+        fallen by less than ``rtol`` (relative) over the last ``window`` iterations, at an
+        iterate that meets the watched tolerances; the result is then "optimal" with
+        Clarabel status "Stalled" (the watched tolerances are the accuracy required)."""
         import clarabel
 
         t0 = time.perf_counter()
@@ -246,16 +252,29 @@ class ConicProblem:
         for k, v in settings.items():
             setattr(s, k, v)
         met: list[int] = []
+        costs: list[float] = []
+        stalled: list[int] = []
 
         def callback(info: object) -> bool:
-            if not met and watch is not None:
-                gap_ok = (
-                    info.gap_abs < watch["tol_gap_abs"]  # type: ignore[attr-defined]
-                    or info.gap_rel < watch["tol_gap_rel"]  # type: ignore[attr-defined]
-                )
-                feas = watch["tol_feas"]
-                if gap_ok and info.res_primal < feas and info.res_dual < feas:  # type: ignore[attr-defined]
-                    met.append(int(info.iterations))  # type: ignore[attr-defined]
+            if watch is None:
+                return False
+            gap_ok = (
+                info.gap_abs < watch["tol_gap_abs"]  # type: ignore[attr-defined]
+                or info.gap_rel < watch["tol_gap_rel"]  # type: ignore[attr-defined]
+            )
+            feas = watch["tol_feas"]
+            ok = gap_ok and info.res_primal < feas and info.res_dual < feas  # type: ignore[attr-defined]
+            if ok and not met:
+                met.append(int(info.iterations))  # type: ignore[attr-defined]
+            if stall is None or not met:
+                return False
+            costs.append(float(info.cost_primal))  # type: ignore[attr-defined]
+            window, rtol = stall
+            if ok and len(costs) > window:
+                c = costs[-1]
+                if costs[-1 - window] - c < rtol * max(abs(c), 1e-300):
+                    stalled.append(int(info.iterations))  # type: ignore[attr-defined]
+                    return True
             return False
 
         try:
@@ -268,6 +287,8 @@ class ConicProblem:
                 raise
             return ConicSolved("solver_error", None, np.nan, 0.0, time.perf_counter() - t0, 0)
         raw = str(sol.status)
+        if stalled and raw == "CallbackTerminated":
+            raw = "Stalled"
         status = _STATUS.get(raw, "solver_error")
         if almost_solved and status == "optimal_inaccurate" and raw == "AlmostSolved":
             status = "optimal"

@@ -248,8 +248,15 @@ def _design(
     t_tight = tight.solver_time_s if tight is not None else 0.0
     try:
         # the refinement after the standard solve only if the tight solve gave no verified
-        # controller (else it is the refined candidate), see _standard
-        after = tight.iterations if tight is not None and tight.out is None else 0
+        # controller (else it is the refined candidate), see _standard; it stops short of
+        # a tight solve that ended by itself (it would repeat it), not of one stopped by
+        # the stall rule (it runs on past it: measured on COMPleib AC8, raw plant: stalled
+        # at 57 and 52 iterations destabilising, 94 verified, 1.61811)
+        after = 0
+        if tight is not None and tight.out is None:
+            after = tight.iterations
+            if tight.status == "Stalled":
+                after = opts.max_iter + REFINE_SHORT_OF_TIGHT
         std = _standard(part, npl, spec, reg, nreg, opts, timer, relax, attempt, conic_cache, after)
     except SolverError:
         if good is not None:
@@ -471,6 +478,15 @@ Clarabel's reduced tolerances (the requested ones) decide. Measured on COMPleib:
 iterations at the default tolerances, 30-90 at the tight ones; AC8 stalls without
 converging for 355."""
 
+TIGHT_STALL_WINDOW, TIGHT_STALL_RTOL = 5, 1e-5
+"""The tight first solve stops once the requested tolerances are met and gamma has fallen
+by less than 1e-5 (relative) over the last 5 iterations (:meth:`ConicProblem.solve`,
+``stall``): the iterations after that only push the residuals down, and on singular plants
+they end in numerical failure or at an ill-conditioned point. Measured on the COMPleib
+plants with at most 12 states (iteration logs of the tight solve): 21 of 62 solves stop
+earlier, 350 iterations fewer; gamma at the stop within 6e-4 of the solve's end (above it
+on 16, below on 5); the verified designs are in benchmarks/synthesis.py."""
+
 TIGHT_BOUND_RTOL = 1e-4
 """The tight controller alone is kept only if its verified norm is within this of the LMI
 bound it came with (the bound is then the optimum the LMI can certify, and no other solve
@@ -520,7 +536,12 @@ def _solve_tight(
     prob, lay = _conic_problem(npl, spec, opts, 1.0, cache)
     settings = opts.clarabel_settings(refine=True)
     settings["max_iter"] = min(opts.max_iter, TIGHT_MAX_ITER)
-    res = prob.solve(settings, almost_solved=True, watch=opts.clarabel_settings())
+    res = prob.solve(
+        settings,
+        almost_solved=True,
+        watch=opts.clarabel_settings(),
+        stall=(TIGHT_STALL_WINDOW, TIGHT_STALL_RTOL),
+    )
     # a numerical failure before the default tolerances were ever met: the solve at those
     # tolerances follows the same iterates to the same failure (see ConicProblem.solve)
     doomed = res.clarabel_status in _FAILURES and res.watched_met_at is None
