@@ -281,14 +281,18 @@ def _cluster_projector_diagonal(A: np.ndarray, center: complex, radius: float) -
 
 
 def _mode_numbers(
-    lam: complex, dt: float | None
+    lam: complex, dt: float | None, zero_tol: float = 0.0
 ) -> tuple[float, float, float, float, float, tuple[float | None, float | None, float | None]]:
-    """(Re s, Im s, f_n in Hz, damping ratio, time constant, (Re z, Im z, |z|))."""
+    """(Re s, Im s, f_n in Hz, damping ratio, time constant, (Re z, Im z, |z|)); a discrete
+    pole with ``|z| <= zero_tol`` (below the rounding of the eigenvalue computation) is z = 0:
+    its s = log(z) / T would be a number made of rounding errors."""
     if dt is None:
         s = complex(lam)
         zinfo: tuple[float | None, float | None, float | None] = (None, None, None)
     else:
         z = complex(lam)
+        if abs(z) <= zero_tol:
+            z = 0j
         zinfo = (z.real, z.imag, abs(z))
         s = complex(-np.inf, 0.0) if z == 0 else complex(np.log(z)) / dt
     if np.isinf(s.real):  # z = 0: infinitely fast decay
@@ -345,6 +349,11 @@ def damping_table(sys: object, *, coverage: float = 0.9) -> DampingTable:
     # participation factors are invariant under diagonal state scaling: balance first
     Ab, _scale = matrix_balance(A, permute=False, separate=True)
     lam, W, V = eig(Ab, left=True, right=True)
+    # eigenvalues are computed to about eps ||A|| absolutely: a discrete pole below 100 times
+    # that is z = 0 (measured on the chain's sampled contact model: a defective pair at
+    # |z| = 5.7e-18 and 4e-17, whose log(z) / T gave -39 706 and -56 796 1/s on one machine,
+    # -37 726 and -59 613 on another)
+    zero_tol = 100 * np.finfo(float).eps * max(1.0, float(np.linalg.norm(Ab, 1)))
     factors = np.zeros((n, n))  # factors[k, i]: state i in mode k
     multiplicity = np.ones(n, dtype=int)
     defective = np.zeros(n, dtype=bool)
@@ -385,6 +394,8 @@ def damping_table(sys: object, *, coverage: float = 0.9) -> DampingTable:
             if is_def
             else "not defective (independent eigenvectors)"
         )
+        if dt is not None and abs(center) <= zero_tol:
+            center = 0j  # below the rounding (see zero_tol)
         notes.append(
             f"repeated pole {_fmt_complex(center)} (multiplicity {len(group)}, {what}): "
             "participation "
@@ -396,7 +407,7 @@ def damping_table(sys: object, *, coverage: float = 0.9) -> DampingTable:
 
     rows = []
     for k in range(n):
-        re, im, fn, zeta, tau, (zr, zi, zm) = _mode_numbers(lam[k], dt)
+        re, im, fn, zeta, tau, (zr, zi, zm) = _mode_numbers(lam[k], dt, zero_tol)
         order = np.argsort(-factors[k], kind="stable")
         parts = tuple(StateParticipation(labels[i], float(factors[k, i])) for i in order)
         cum = np.cumsum(factors[k, order])

@@ -107,10 +107,12 @@ def test_lightly_damped_loop_against_dense_grid(Q, dt):
     w = dense_grid([wr, d.frequency_rad_s], 1.0, hi, width=20 / Q)
     Lw = response(L, w)[:, 0, 0]
     grid = 1 / np.max(np.abs(0.5 * (1 - Lw) / (1 + Lw)))  # 1/||(S - T)/2||
-    # the exact value is at most any grid value, to the level-set accuracy (rtol 1e-10;
-    # measured 1.7e-11 above the grid for the sampled Q = 610 loop, whose transfer-function
-    # realisation near z = 1 limits the grid evaluation itself)
-    assert d.alpha <= grid * (1 + 1e-10)
+    # the exact value is at most any grid value, to the level-set accuracy (rtol 1e-10) for
+    # the continuous loops; the sampled loops' transfer function near z = 1 limits both the
+    # grid evaluation and the realisation the level set works on (measured, Q = 10 000: the
+    # 50-digit evaluation of the same rounded coefficients gives 0.66914267649, alpha is
+    # 1.1e-9 above it and the float grid 1.7e-9 below it; Q = 610: 1.7e-11 above the grid)
+    assert d.alpha <= grid * (1 + (1e-10 if dt is None else 5e-9))
     np.testing.assert_allclose(d.alpha, grid, rtol=1e-7)
 
 

@@ -81,7 +81,11 @@ def _check_definitions(G, M):
     """Every reported crossing satisfies its definition (independent evaluation)."""
     for c in M.gain_crossovers:
         Lw = _L(G, c.frequency_rad_s)[0]
-        assert abs(abs(Lw) - 1.0) <= 1e-8
+        # discrete transfer functions with poles clustered near z = 1 are evaluated only to
+        # ~1e-7 in floating point (measured on the gh-523 b case: |L| - 1 = +1.2e-8 in
+        # floats and -8.1e-8 in 60-digit arithmetic on the same coefficients, at our
+        # crossover, which is 3.8e-8 from the exact one)
+        assert abs(abs(Lw) - 1.0) <= (1e-8 if not G.dt else 2e-7)
         # 1e-6 deg: discrete transfer functions with clustered poles are evaluated to ~1e-9
         assert c.phase_deg == pytest.approx(np.degrees(np.angle(Lw)), abs=1e-6)
         pm = (c.phase_deg + 360.0) % 360.0 - 180.0  # 180 + phase wrapped to [-180, 180)

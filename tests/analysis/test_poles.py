@@ -264,3 +264,19 @@ def test_bad_input():
     t = damping_table(control.tf([1.0], [1.0, 1.0]))
     with pytest.raises(NanoctlValueError, match="no state"):
         t.modes[0].factor_of("nope")
+
+
+def test_deadbeat_poles_at_the_rounding_level_are_z_zero():
+    """A discrete double pole at z = 0 hidden by a similarity has computed eigenvalues of
+    about 1e-17 instead of 0; their log(z) / T would be rounding noise, so they are z = 0
+    (s = -inf, infinitely fast), while a genuine fast pole (z = 1e-6) keeps its value."""
+    rng = np.random.default_rng(5)
+    A0 = np.diag([0.0, 0.0, 1e-6])
+    T = rng.standard_normal((3, 3)) + 3 * np.eye(3)
+    A = np.linalg.solve(T, A0 @ T)
+    assert 0 < np.sort(np.abs(np.linalg.eigvals(A)))[1] < 1e-14  # rounding, not exactly 0
+    t = damping_table(control.ss(A, np.ones((3, 1)), np.ones((1, 3)), 0, 1e-3))
+    reals = sorted(m.real_1_per_s for m in t.modes)
+    assert reals[:2] == [-np.inf, -np.inf]
+    assert reals[2] == pytest.approx(np.log(1e-6) / 1e-3, rel=1e-6)
+    assert all("repeated pole 0 " in n for n in t.notes)
