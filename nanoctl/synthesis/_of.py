@@ -22,6 +22,17 @@ and a refinement), 130 direct Clarabel solves in all (before: 152), and every ac
 within 3e-6 of the earlier design's except NN3 (-0.66 %), HE7 (-1.6e-5), TF1 (+2.1e-4) and
 NN11 (+1.6e-3, still 0.74 % below dkpy's).
 
+The tight solve stops early when gamma stalls (:data:`TIGHT_STALL_WINDOW`): once the
+requested tolerances are met, a fall of less than 1e-5 over 5 iterations ends it (status
+"Stalled", the requested tolerances holding at that iterate). Its later iterations only push
+the residuals down and, on singular plants, often end in a numerical failure or at an
+ill-conditioned point whose controller fails verification, after which the standard solve
+repeats the first iterations. Measured on the 70 plants (with the faer KKT solver): 37 designs
+take a single solve (28 without the stall rule); gamma within 2e-4 of the design without
+it on all but AC5 (+1.3 %), NN3 (+0.30 %), AC7 (+0.16 %), NN5 (+0.08 %), TF1 (+0.05 %),
+HE2 (+0.02 %), where no other tool of the benchmark succeeds or (TF1) ours stays below, and
+AC12 (optimum 0: 1.8e-5 -> 2.6e-5), NN11 (-0.25 %), BDT1 (-1.2 %), AC6, AC8 (-0.04 %).
+
 Reconstruction ladder (numerically careful reconstruction): an interior-point solution at
 the optimum sits on the boundary of the LMI set, where ``I - X Y`` is close to singular and
 the variables can be large (for singular plants the infimum is only approached as they
