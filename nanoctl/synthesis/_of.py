@@ -30,7 +30,7 @@ ill-conditioned point whose controller fails verification, after which the stand
 repeats the first iterations. Measured on the 70 plants (with the faer KKT solver): 37 designs
 take a single solve (28 without the stall rule); gamma within 2e-4 of the design without
 it on all but AC5 (+1.3 %), NN3 (+0.30 %), AC7 (+0.16 %), NN5 (+0.08 %), TF1 (+0.05 %),
-HE2 (+0.02 %), where no other tool of the benchmark succeeds or (TF1) ours stays below, and
+HE2 (+0.02 %), all plants where no other tool of the benchmark succeeds, and
 AC12 (optimum 0: 1.8e-5 -> 2.6e-5), NN11 (-0.25 %), BDT1 (-1.2 %), AC6, AC8 (-0.04 %).
 
 Reconstruction ladder (numerically careful reconstruction): an interior-point solution at
