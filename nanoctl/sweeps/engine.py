@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import gc
 import io
 import json
 import logging
@@ -251,25 +250,7 @@ def _evaluate_chunk(
         rows = [evaluate_sample(spec, i, quantities) for i in range(start, stop)]
     else:
         rows = _evaluate_batch(spec, batch, quantities, range(start, stop))
-    _freeze_long_lived()
     return rows, time.perf_counter() - t0, time.process_time() - c0
-
-
-_FROZEN = False
-
-
-def _freeze_long_lived() -> None:
-    """After the first chunk of a process (its imports done, its cvxpy problems and caches
-    built): one full collection, then every surviving object moved out of the cyclic
-    collector's generations (``gc.freeze``), so that the collections the next chunks
-    trigger do not walk the modules of numpy, scipy, cvxpy and dask again and again
-    (measured on 50-sample chunks in one process with dask imported: about 2 ms of CPU per
-    sample, 3 %). Results are unchanged; objects created later are collected as before."""
-    global _FROZEN
-    if not _FROZEN:
-        _FROZEN = True
-        gc.collect()
-        gc.freeze()
 
 
 # --------------------------------------------------------------------------------------------
