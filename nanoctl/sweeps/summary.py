@@ -559,7 +559,7 @@ def _figures(
             left=0.62 / (4.0 * k),
             right=1.0 - 0.12 / (4.0 * k),
             bottom=0.15,
-            top=0.83,
+            top=0.80,
             wspace=0.25,
         )
         ax = axes[0, 0]
@@ -571,7 +571,10 @@ def _figures(
         ax.set_xlabel(".".join(p.quantity.split(".")[-2:]), fontsize=8)
         ax.set_ylabel("samples")
         extra = f", {n_inf} infinite (not drawn)" if n_inf else ""
-        ax.set_title(f"{p.name}\nP = {p.probability:.3f}{extra}", fontsize=9)
+        # the threshold's name (often long) over the whole figure, not over the first panel
+        # whose width it overflows
+        fig.suptitle(p.name, fontsize=9, y=0.99)
+        ax.set_title(f"P = {p.probability:.3f}{extra}", fontsize=9)
         if top:
             # the scatters' key, in this legend: a legend placed "best" over thousands of
             # scatter points costs more than drawing them
