@@ -29,6 +29,7 @@ import argparse
 import json
 import multiprocessing as mp
 import statistics
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -36,10 +37,13 @@ from pathlib import Path
 import control
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the tests' plant helpers
+
 from nanoctl._blas import single_threaded_blas
 from nanoctl.analysis.norms import hinf_norm
 from nanoctl.errors import NanoctlError
 from nanoctl.synthesis import hinf
+from tests.synthesis._plants import closed_loop
 
 COMPLEIB = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "compleib"
 if not COMPLEIB.exists():  # pragma: no cover - layout of the project tree
@@ -111,32 +115,11 @@ def extra_problems() -> dict[str, tuple]:
     return out
 
 
-def _lft_d22_zero(P: control.StateSpace, K: control.StateSpace, ny: int, nu: int):
-    A, B, C, D = (np.asarray(M, float) for M in (P.A, P.B, P.C, P.D))
-    nw, nz = B.shape[1] - nu, C.shape[0] - ny
-    if np.any(D[nz:, nw:]):
-        raise ValueError("LFT not well-posed (D22 != 0)")
-    B1, B2, C1, C2 = B[:, :nw], B[:, nw:], C[:nz], C[nz:]
-    D11, D12, D21 = D[:nz, :nw], D[:nz, nw:], D[nz:, :nw]
-    Ak, Bk, Ck, Dk = (np.asarray(M, float) for M in (K.A, K.B, K.C, K.D))
-    return control.ss(
-        np.block([[A + B2 @ Dk @ C2, B2 @ Ck], [Bk @ C2, Ak]]),
-        np.vstack([B1 + B2 @ Dk @ D21, Bk @ D21]),
-        np.hstack([C1 + D12 @ Dk @ C2, D12 @ Ck]),
-        D11 + D12 @ Dk @ D21,
-        P.dt,
-    )
-
-
 def achieved_norm(P: control.StateSpace, K: control.StateSpace, ny: int, nu: int) -> float:
-    """Closed-loop H-infinity norm (inf if unstable), one algorithm for every method.
-    python-control's lft refuses a high-gain controller as "not well-posed to working
-    precision" even when D22 = 0 (COMPleib PAS: |Dk| ~ 1e11), where the interconnection
-    needs no inversion; then the textbook D22 = 0 formulas are used."""
-    try:
-        cl = P.lft(K, nu, ny)
-    except ValueError:
-        cl = _lft_d22_zero(P, K, ny, nu)
+    """Closed-loop H-infinity norm (inf if unstable), one algorithm for every method. The
+    closed loop is the tests' independent one (python-control's lft, or the D22 = 0 formulas
+    for a high-gain controller that lft refuses, COMPleib PAS)."""
+    cl = closed_loop(P, K, ny, nu)
     A = np.asarray(cl.A)
     if A.size and np.max(np.linalg.eigvals(A).real) >= 0:
         return float("inf")
