@@ -305,11 +305,7 @@ def _solve(
         try:
             d = solve_rho_eliminated(R.A, R.B, R.C, psd, settings)
         except RuntimeError as e:
-            raise SolverError(
-                f"solver {opts.solver} failed on the {kind} KYP LMI ({n} states, {m} "
-                f"channels): {e}; try PassivityOptions(solver='SCS') or check the system for "
-                "huge or tiny entries after normalisation"
-            ) from e
+            raise _solver_failure(opts, kind, n, m, e) from e
         return _act_on(R, kind, opts, d.status, d.P, d.rho, True)
     CtC, DtD = R.C.T @ R.C, R.D.T @ R.D
     values = {
@@ -342,11 +338,7 @@ def _solve(
                 lmi.index.value = None
             lmi.problem.solve(solver=opts.solver, warm_start=False, **settings)
     except cp.error.SolverError as e:
-        raise SolverError(
-            f"solver {opts.solver} failed on the {kind} KYP LMI ({n} states, {m} channels): "
-            f"{e}; try PassivityOptions(solver='SCS') or check the system for huge or tiny "
-            "entries after normalisation"
-        ) from e
+        raise _solver_failure(opts, kind, n, m, e) from e
     return _act_on(
         R,
         kind,
@@ -355,6 +347,15 @@ def _solve(
         None if lmi.P.value is None else np.array(lmi.P.value),
         None if lmi.index is None or lmi.index.value is None else float(lmi.index.value),
         lmi.index is not None,
+    )
+
+
+def _solver_failure(opts: PassivityOptions, kind: str, n: int, m: int, e: Exception) -> SolverError:
+    """The error of a solver failure on a KYP LMI (direct Clarabel or through cvxpy)."""
+    return SolverError(
+        f"solver {opts.solver} failed on the {kind} KYP LMI ({n} states, {m} channels): "
+        f"{e}; try PassivityOptions(solver='SCS') or check the system for huge or tiny "
+        "entries after normalisation"
     )
 
 
