@@ -24,21 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from nanoctl._clarabel import CVXPY_STATUS, svec_layout
+
 __all__ = ["RhoSolution", "rho_problem_data", "solve_rho_eliminated"]
 
-_SQRT2 = float(np.sqrt(2.0))
-
-# Clarabel's status -> cvxpy's status string (cvxpy's CLARABEL.STATUS_MAP)
-_STATUS = {
-    "Solved": "optimal",
-    "PrimalInfeasible": "infeasible",
-    "DualInfeasible": "unbounded",
-    "AlmostSolved": "optimal_inaccurate",
-    "AlmostPrimalInfeasible": "infeasible_inaccurate",
-    "AlmostDualInfeasible": "unbounded_inaccurate",
-    "MaxIterations": "user_limit",
-    "MaxTime": "user_limit",
-}
 _WITH_SOLUTION = ("optimal", "optimal_inaccurate", "user_limit")
 
 
@@ -57,9 +46,7 @@ def _structure(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, 
     """Index tables of size n: the (k, l) of each P variable (row-major upper triangle),
     the (i, j) of each svec entry (upper triangle, column-major) and its scale."""
     k, l_ = np.triu_indices(n)  # row-major upper triangle: cvxpy's order of P's entries
-    j = np.repeat(np.arange(n), np.arange(1, n + 1))
-    i = np.arange(j.size) - j * (j + 1) // 2
-    scale = np.where(i == j, 1.0, _SQRT2)
+    i, j, scale = svec_layout(n)
     return k, l_, i, j, scale
 
 
@@ -166,7 +153,7 @@ def solve_rho_eliminated(
         if isinstance(e, KeyboardInterrupt | SystemExit):
             raise
         raise RuntimeError(f"Clarabel failed: {e}") from e
-    status = _STATUS.get(str(sol.status))
+    status = CVXPY_STATUS.get(str(sol.status))
     if status is None:  # NumericalError, InsufficientProgress, Unsolved
         raise RuntimeError(f"Clarabel returned status {sol.status}")
     if status not in _WITH_SOLUTION:

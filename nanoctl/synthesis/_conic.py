@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from nanoctl._clarabel import CVXPY_STATUS, svec_layout
+
 __all__ = ["AffineLmi", "ConicProblem", "VarLayout"]
 
 _SQRT2 = float(np.sqrt(2.0))
@@ -158,9 +160,8 @@ class AffineLmi:
         C = sp.coo_matrix(
             (vals, (j * (j + 1) // 2 + i, cols[up])), shape=(m * (m + 1) // 2, self.layout.size)
         ).tocsr()
-        jj = np.repeat(np.arange(m), np.arange(1, m + 1))
-        ii = np.arange(jj.size) - jj * (jj + 1) // 2
-        return C, np.where(ii == jj, 1.0, _SQRT2) * self.F0[ii, jj]
+        ii, jj, scale = svec_layout(m)
+        return C, scale * self.F0[ii, jj]
 
 
 @dataclass
@@ -183,15 +184,8 @@ class ConicSolved:
 
 
 _STATUS = {
-    "Solved": "optimal",
-    "AlmostSolved": "optimal_inaccurate",
-    "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible_inaccurate",
-    "DualInfeasible": "unbounded",
-    "AlmostDualInfeasible": "unbounded_inaccurate",
-    "MaxIterations": "user_limit",
+    **CVXPY_STATUS,
     "Stalled": "optimal",  # stopped by ConicProblem.solve's stall rule (see there)
-    "MaxTime": "user_limit",
 }
 
 
