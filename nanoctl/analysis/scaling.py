@@ -240,41 +240,71 @@ _pow2_step_nb = njit(cache=True)(_pow2_step)
 
 
 @njit(cache=True)
-def _pairwise_sum(a: np.ndarray, start: int, n: int, stride: int) -> float:  # pragma: no cover
-    """Sum of ``a[start + k * stride]``, k < n, in numpy's own pairwise order (unrolled by 8
-    up to 128 terms, then halved), so that the sum equals ``ndarray.sum()`` bit for bit."""
+def _pairwise_leaf(a: np.ndarray, start: int, n: int, stride: int) -> float:  # pragma: no cover
+    """numpy's pairwise sum of at most 128 terms (unrolled by 8)."""
     if n < 8:
         res = 0.0
         for k in range(n):
             res += a[start + k * stride]
         return res
+    s = stride
+    r0, r1, r2, r3 = a[start], a[start + s], a[start + 2 * s], a[start + 3 * s]
+    r4, r5, r6, r7 = a[start + 4 * s], a[start + 5 * s], a[start + 6 * s], a[start + 7 * s]
+    k = 8
+    lim = n - (n % 8)
+    while k < lim:
+        b = start + k * s
+        r0 += a[b]
+        r1 += a[b + s]
+        r2 += a[b + 2 * s]
+        r3 += a[b + 3 * s]
+        r4 += a[b + 4 * s]
+        r5 += a[b + 5 * s]
+        r6 += a[b + 6 * s]
+        r7 += a[b + 7 * s]
+        k += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < n:
+        res += a[start + k * s]
+        k += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a: np.ndarray, start: int, n: int, stride: int) -> float:  # pragma: no cover
+    """Sum of ``a[start + k * stride]``, k < n, in numpy's own pairwise order (unrolled by 8
+    up to 128 terms, then halved), so that the sum equals ``ndarray.sum()`` bit for bit.
+
+    The halving is done with an explicit stack, not by recursion: a recursive function
+    compiled with ``cache=True`` and called from two cached functions segfaulted when
+    loaded from numba's cache (numba 0.68)."""
     if n <= 128:
-        s = stride
-        r0, r1, r2, r3 = a[start], a[start + s], a[start + 2 * s], a[start + 3 * s]
-        r4, r5, r6, r7 = a[start + 4 * s], a[start + 5 * s], a[start + 6 * s], a[start + 7 * s]
-        k = 8
-        lim = n - (n % 8)
-        while k < lim:
-            b = start + k * s
-            r0 += a[b]
-            r1 += a[b + s]
-            r2 += a[b + 2 * s]
-            r3 += a[b + 3 * s]
-            r4 += a[b + 4 * s]
-            r5 += a[b + 5 * s]
-            r6 += a[b + 6 * s]
-            r7 += a[b + 7 * s]
-            k += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while k < n:
-            res += a[start + k * s]
-            k += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return _pairwise_sum(a, start, n2, stride) + _pairwise_sum(
-        a, start + n2 * stride, n - n2, stride
-    )
+        return _pairwise_leaf(a, start, n, stride)
+    # post-order walk of the halving tree: (start, count, combine?) frames, partial sums
+    fs = np.empty(128, np.int64)
+    fn = np.empty(128, np.int64)
+    fc = np.empty(128, np.bool_)
+    vals = np.empty(64)
+    top, vp = 0, 0
+    fs[0], fn[0], fc[0] = start, n, False
+    top = 1
+    while top:
+        top -= 1
+        s0, k, comb = fs[top], fn[top], fc[top]
+        if comb:
+            vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
+            vp -= 1
+        elif k <= 128:
+            vals[vp] = _pairwise_leaf(a, s0, k, stride)
+            vp += 1
+        else:
+            k2 = k // 2
+            k2 -= k2 % 8
+            fs[top], fn[top], fc[top] = 0, 0, True
+            fs[top + 1], fn[top + 1], fc[top + 1] = s0 + k2 * stride, k - k2, False
+            fs[top + 2], fn[top + 2], fc[top + 2] = s0, k2, False
+            top += 3
+    return vals[0]
 
 
 @njit(cache=True)
@@ -300,6 +330,71 @@ def _state_sweep(K: np.ndarray, t: np.ndarray, n: int) -> bool:  # pragma: no co
                 K[i, k] /= g
             t[i] *= f
             changed = True
+    return changed
+
+
+@njit(cache=True)
+def _pow2_nb(x: float) -> float:  # pragma: no cover
+    return np.exp2(np.round(np.log2(x)))
+
+
+@njit(cache=True)
+def _io_sweep(
+    K: np.ndarray, su: np.ndarray, sy: np.ndarray, n: int, diagonal: bool
+) -> bool:  # pragma: no cover
+    """One input/output step of the balancing on the squared compound matrix K, in place
+    (the columns of B and the rows of C towards unit norm: one factor per channel when
+    ``diagonal``, else one common factor for all inputs and one for all outputs); whether
+    any scaling changed. numpy's summation orders (a column of B summed pairwise when B has
+    one column, sequentially down the rows otherwise, as numpy reduces a strided axis; the
+    rows of C pairwise) and exact powers of two: the numpy form cost ~0.4 ms per
+    normalisation in interpreter overhead."""
+    rows, cols = K.shape
+    m, p = cols - n, rows - n
+    flat = K.reshape(rows * cols)
+    bc = np.empty(m)
+    for j in range(m):
+        if m == 1:
+            bc[j] = np.sqrt(_pairwise_sum(flat, n + j, n, cols))
+        else:
+            acc = 0.0
+            for i in range(n):
+                acc += K[i, n + j]
+            bc[j] = np.sqrt(acc)
+    cr = np.empty(p)
+    for i in range(p):
+        cr[i] = np.sqrt(_pairwise_sum(flat, (n + i) * cols, n, 1))
+    gu, gy = np.ones(m), np.ones(p)
+    if diagonal:
+        for j in range(m):
+            if bc[j] > 0:
+                gu[j] = _pow2_nb(1.0 / bc[j])
+        for i in range(p):
+            if cr[i] > 0:
+                gy[i] = _pow2_nb(cr[i])
+    else:
+        lb = np.log(bc[bc > 0])
+        if lb.size:
+            gu[:] = _pow2_nb(np.exp(-(_pairwise_sum(lb, 0, lb.size, 1) / lb.size)))
+        lc = np.log(cr[cr > 0])
+        if lc.size:
+            gy[:] = _pow2_nb(np.exp(_pairwise_sum(lc, 0, lc.size, 1) / lc.size))
+    changed = False
+    for j in range(m):
+        changed |= gu[j] != 1.0
+    for i in range(p):
+        changed |= gy[i] != 1.0
+    if changed:
+        for j in range(m):
+            g2 = gu[j] ** 2
+            for i in range(n):
+                K[i, n + j] *= g2
+            su[j] *= gu[j]
+        for i in range(p):
+            g2 = gy[i] ** 2
+            for k in range(n):
+                K[n + i, k] /= g2
+            sy[i] *= gy[i]
     return changed
 
 
@@ -331,22 +426,7 @@ def _balance(
     for _ in range(sweeps):
         changed = bool(_state_sweep(K, t, n)) if (balance_states and n) else False
         if io != "none" and n:
-            bc = np.sqrt(K[:n, n:].sum(axis=0))
-            cr = np.sqrt(K[n:, :n].sum(axis=1))
-            gu, gy = np.ones(m), np.ones(p)
-            if io == "diagonal":
-                gu[bc > 0] = _pow2(1.0 / bc[bc > 0])
-                gy[cr > 0] = _pow2(cr[cr > 0])
-            else:
-                if np.any(bc > 0):
-                    gu[:] = _pow2(np.exp(-np.mean(np.log(bc[bc > 0]))))
-                if np.any(cr > 0):
-                    gy[:] = _pow2(np.exp(np.mean(np.log(cr[cr > 0]))))
-            if np.any(gu != 1.0) or np.any(gy != 1.0):
-                K[:n, n:] *= gu[None, :] ** 2
-                K[n:, :n] /= gy[:, None] ** 2
-                su, sy = su * gu, sy * gy
-                changed = True
+            changed |= bool(_io_sweep(K, su, sy, n, io == "diagonal"))
         if not changed:
             break
     if n and balance_states and io != "none":

@@ -31,35 +31,68 @@ def _state_sweep_numpy(K, t, n):
     return changed
 
 
-def _balance_numpy(monkeypatch, *args, **kwargs):
-    with monkeypatch.context() as mp:
-        mp.setattr(scaling, "_state_sweep", _state_sweep_numpy)
-        return _balance(*args, **kwargs)
+def _balance_reference(A, B, C, io, balance_states=True, sweeps=30):
+    """The interpreted balancing the compiled sweeps replaced (state sweep before
+    2026-12-14, input/output step before 2026-12-19): the reference, same contract as
+    ``scaling._balance``."""
+    pow2 = scaling._pow2
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    t, su, sy = np.ones(n), np.ones(m), np.ones(p)
+    K = np.zeros((n + p, n + m))
+    K[:n, :n] = A**2
+    np.fill_diagonal(K[:n, :n], 0.0)
+    K[:n, n:] = B**2
+    K[n:, :n] = C**2
+    for _ in range(sweeps):
+        changed = _state_sweep_numpy(K, t, n) if (balance_states and n) else False
+        if io != "none" and n:
+            bc = np.sqrt(K[:n, n:].sum(axis=0))
+            cr = np.sqrt(K[n:, :n].sum(axis=1))
+            gu, gy = np.ones(m), np.ones(p)
+            if io == "diagonal":
+                gu[bc > 0] = pow2(1.0 / bc[bc > 0])
+                gy[cr > 0] = pow2(cr[cr > 0])
+            else:
+                if np.any(bc > 0):
+                    gu[:] = pow2(np.exp(-np.mean(np.log(bc[bc > 0]))))
+                if np.any(cr > 0):
+                    gy[:] = pow2(np.exp(np.mean(np.log(cr[cr > 0]))))
+            if np.any(gu != 1.0) or np.any(gy != 1.0):
+                K[:n, n:] *= gu[None, :] ** 2
+                K[n:, :n] /= gy[:, None] ** 2
+                su, sy = su * gu, sy * gy
+                changed = True
+        if not changed:
+            break
+    if n and balance_states and io != "none":
+        g = float(pow2(np.exp(np.mean(np.log(t)))))
+        t, su, sy = t / g, su / g, sy / g
+    return t, su, sy
 
 
-def test_compiled_balance_equals_the_numpy_algorithm_bit_for_bit(monkeypatch):
+def test_compiled_balance_equals_the_numpy_algorithm_bit_for_bit():
     # badly scaled random systems (entries over 16 decades, 30 % zeros), sizes across numpy's
     # pairwise-summation regimes (< 8 terms, unrolled by 8, > 128 terms halved)
     rng = np.random.default_rng(7)
     sizes = [*rng.integers(1, 20, 150), 70, 140]
     for n in sizes:
-        m, p = rng.integers(1, 4, 2)
+        m, p = rng.integers(1, 12, 2)
         M = rng.standard_normal((n + p, n + m)) * 10.0 ** rng.uniform(-8, 8, (n + p, n + m))
         M[rng.random(M.shape) < 0.3] = 0.0
         A, B, C = M[:n, :n], M[:n, n:], M[n:, :n]
         for io in ("none", "scalar", "diagonal"):
             for states in (True, False):
                 got = _balance(A, B, C, io, balance_states=states)
-                ref = _balance_numpy(monkeypatch, A, B, C, io, balance_states=states)
+                ref = _balance_reference(A, B, C, io, balance_states=states)
                 for g, r in zip(got, ref, strict=True):
                     assert np.array_equal(g, r), (n, m, p, io, states)
 
 
-def test_compiled_balance_on_the_si_cantilever(monkeypatch):
+def test_compiled_balance_on_the_si_cantilever():
     R = matrices(cantilever("velocity"))
     for io in ("none", "scalar"):
         got = _balance(R.A / 2.0**17, R.B / 2.0**17, R.C, io)
-        ref = _balance_numpy(monkeypatch, R.A / 2.0**17, R.B / 2.0**17, R.C, io)
+        ref = _balance_reference(R.A / 2.0**17, R.B / 2.0**17, R.C, io)
         assert all(np.array_equal(g, r) for g, r in zip(got, ref, strict=True))
         assert np.ptp(np.log2(got[0])) > 10  # it did balance: the scalings span decades
 
