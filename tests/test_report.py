@@ -36,6 +36,14 @@ LMI_SKIP = {
     "kyp_min_eigenvalue",
     "storage_min_eigenvalue",
 }
+# Where a maximum is attained (the stability margin's and the disk margin's critical
+# frequencies): the value at a flat maximum is determined to rounding (compared at RTOL), its
+# location only to about sqrt(eps / curvature) relative; two exact bounded searches on the
+# same loop (a modal and a solve-based evaluation of |S - 1/2|) put the AFM-EVM disk margin
+# of the adhesion limit at 45.7061 and 45.7036 rad/s (5.4e-5), the free-space stability
+# margin at 152684.23 and 152683.85 rad/s (2.5e-6).
+PEAK_RTOL = 1e-3
+PEAK_KEYS = (".sm_frequency_rad_s", ".disk_margin.frequency_rad_s", ".peak_frequency_rad_s")
 WALL_KEYS = {"wall_time_s", "design_time_s", "compute_wall_time_s"}
 
 
@@ -53,6 +61,8 @@ def _diff(a, b, path="", out=None):
     sim = path.startswith(".simulations")
     lmi = ".passivity." in path
     rtol = SIM_RTOL if sim else (LMI_RTOL if lmi else RTOL)
+    if path.endswith(PEAK_KEYS):
+        rtol = PEAK_RTOL
     if isinstance(a, dict) and isinstance(b, dict):
         if set(a) != set(b):
             out.append(f"{path}: keys {sorted(set(a) ^ set(b))}")

@@ -25,6 +25,9 @@ from scipy.optimize import minimize_scalar
 
 from nanoctl.analysis import _memo
 
+LocalMax = Callable[[float, float, float], "tuple[float, float] | None"]
+"""``local_max(lo, hi, xatol)``: (w, f(w)) of a local maximum of f on [lo, hi], or None."""
+
 __all__ = [
     "SingularPencilError",
     "candidate_frequencies",
@@ -191,6 +194,7 @@ def maximize_over_frequency(
     rtol: float = 1e-10,
     atol: float = 0.0,
     max_iter: int = 100,
+    local_max: LocalMax | None = None,
 ) -> tuple[float, float]:
     """Supremum over real w of a continuous frequency function f(w).
 
@@ -207,6 +211,9 @@ def maximize_over_frequency(
         lim f(w) for |w| -> infinity.
     rtol, atol : float
         The result is within ``rtol * |sup| + atol`` of the supremum.
+    local_max : callable, optional
+        ``local_max(lo, hi, xatol) -> (w, f(w))``: a bounded local maximisation of f (the
+        same function, e.g. compiled); default scipy's bounded ``minimize_scalar`` on f.
 
     Returns
     -------
@@ -235,8 +242,23 @@ def maximize_over_frequency(
         best, w_best = float(v[j]), float(mids[j])
         bracket = (float(xs[j]), float(xs[j + 1]))
     if bracket is not None and np.isfinite(w_best) and bracket[1] > bracket[0]:
-        best, w_best = _polish(f, bracket, best, w_best)
-    return _grid_completion(f, w, best, w_best, rtol, atol)
+        best, w_best = _polish(f, bracket, best, w_best, local_max)
+    return _grid_completion(f, w, best, w_best, rtol, atol, local_max)
+
+
+def _scipy_local_max(
+    f: Callable[[np.ndarray], np.ndarray],
+) -> LocalMax:
+    def local_max(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
+        res = minimize_scalar(
+            lambda x: -float(f(np.array([x]))[0]),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": xatol},
+        )
+        return (float(res.x), float(-res.fun)) if res.success else None
+
+    return local_max
 
 
 def _polish(
@@ -244,17 +266,14 @@ def _polish(
     bracket: tuple[float, float],
     best: float,
     w_best: float,
+    local_max: LocalMax | None = None,
 ) -> tuple[float, float]:
     """The maximum of f in ``bracket`` by a bounded scalar search, kept only if it improves
     on ``best`` (attained at ``w_best``)."""
-    res = minimize_scalar(
-        lambda x: -float(f(np.array([x]))[0]),
-        bounds=bracket,
-        method="bounded",
-        options={"xatol": 1e-14 * max(1.0, abs(w_best))},
-    )
-    if res.success and -res.fun > best:
-        return float(-res.fun), float(res.x)
+    search = local_max if local_max is not None else _scipy_local_max(f)
+    found = search(bracket[0], bracket[1], 1e-14 * max(1.0, abs(w_best)))
+    if found is not None and found[1] > best:
+        return found[1], found[0]
     return best, w_best
 
 
@@ -269,6 +288,7 @@ def _grid_completion(
     w_best: float,
     rtol: float,
     atol: float,
+    local_max: LocalMax | None = None,
 ) -> tuple[float, float]:
     """Check the level-set result on a log grid spanning the candidates (a decade beyond
     each end, both signs): where the Hamiltonian is ill conditioned its near-imaginary
@@ -291,4 +311,4 @@ def _grid_completion(
     if not vals[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
         return best, w_best
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-    return _polish(f, (min(a, b), max(a, b)), float(vals[k]), float(grid[k]))
+    return _polish(f, (min(a, b), max(a, b)), float(vals[k]), float(grid[k]), local_max)

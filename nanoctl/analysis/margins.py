@@ -28,10 +28,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
 from nanoctl._blas import with_single_threaded_blas
-from nanoctl.analysis import _memo
+from nanoctl.analysis import _memo, _scalar
 from nanoctl.analysis._freqmap import ContinuousView, continuous_view
 from nanoctl.analysis._json import jsonable
 from nanoctl.analysis._levelset import (
@@ -176,24 +175,6 @@ class Margins:
 # -- crossings on the normalised continuous view -----------------------------------------
 
 
-def _refine(f, w: float) -> float | None:
-    """Root of the real function f near w (bracket grown from 1e-10 relative)."""
-    f0 = f(w)
-    if f0 == 0.0:
-        return w
-    scale = max(abs(w), 1e-300)
-    delta = 1e-10
-    while delta <= 1e-3:
-        lo, hi = max(w - delta * scale, 0.0), w + delta * scale
-        flo, fhi = f(lo), f(hi)
-        if np.sign(flo) != np.sign(f0):
-            return brentq(f, lo, w, xtol=1e-15 * scale, rtol=1e-15, maxiter=200)
-        if np.sign(fhi) != np.sign(f0):
-            return brentq(f, w, hi, xtol=1e-15 * scale, rtol=1e-15, maxiter=200)
-        delta *= 10.0
-    return None
-
-
 def _dedupe(ws: list[float]) -> list[float]:
     out: list[float] = []
     for w in sorted(ws):
@@ -205,15 +186,17 @@ def _dedupe(ws: list[float]) -> list[float]:
 class _Reference:
     """L at physical frequencies (rad/s) by a linear solve on the original realisation,
     scaled by powers of two only (exact): the definition every crossing is refined on and
-    checked against. The normalised Schur/bilinear view only proposes candidates."""
+    checked against. The normalised Schur/bilinear view only proposes candidates. The
+    solves and the root searches on them are compiled (:mod:`nanoctl.analysis._scalar`)."""
 
     def __init__(self, R: Realization) -> None:
         Rn, _t, w0, _su, _sy = normalize_matrices(R, io="none")
         self.R, self.w0, self.dt = Rn, w0, R.dt
-        self._I = np.eye(Rn.n)
-        self._B = Rn.B[:, 0].astype(complex)
-        self._C = Rn.C[0]
-        self._D = complex(Rn.D[0, 0])
+        self._A = np.ascontiguousarray(Rn.A, dtype=float)
+        self._b = np.ascontiguousarray(Rn.B[:, 0], dtype=float)
+        self._c = np.ascontiguousarray(Rn.C[0], dtype=float)
+        self._d = float(Rn.D[0, 0])
+        self._dt = -1.0 if R.dt is None else float(R.dt)
 
     def point(self, w: float) -> complex:
         """The evaluation point (s or z) of the physical frequency w."""
@@ -222,33 +205,42 @@ class _Reference:
         return complex(np.exp(1j * w * self.dt))
 
     def __call__(self, w: float) -> complex:
-        if np.isinf(w):
-            return self._D
-        if self.R.n == 0:
-            return self._D
-        try:
-            x = np.linalg.solve(self.point(w) * self._I - self.R.A, self._B)
-        except np.linalg.LinAlgError:
-            return complex(np.inf)
-        return complex(self._C @ x) + self._D
+        if np.isinf(w) or self.R.n == 0:
+            return complex(self._d)
+        return complex(_scalar.response(self._A, self._b, self._c, self._d, self.point(w)))
 
     def many(self, ws: np.ndarray) -> list[complex]:
-        """``[self(w) for w in ws]``, the solves stacked in one LAPACK call (the same
-        routine per matrix: the values are those of the scalar calls, bit for bit)."""
-        ws = [float(w) for w in ws]
-        finite = [k for k, w in enumerate(ws) if not np.isinf(w)]
-        if self.R.n == 0 or len(finite) < 2:
-            return [self(w) for w in ws]
-        pts = np.array([self.point(ws[k]) for k in finite])
-        M = pts[:, None, None] * self._I[None] - self.R.A[None]
-        try:
-            X = np.linalg.solve(M, np.broadcast_to(self._B[:, None], (len(finite), self.R.n, 1)))
-        except np.linalg.LinAlgError:
-            return [self(w) for w in ws]
-        out = [self._D] * len(ws)
-        for k, x in zip(finite, X[:, :, 0], strict=True):
-            out[k] = complex(self._C @ x) + self._D
-        return out
+        """``[self(w) for w in ws]``."""
+        return [self(float(w)) for w in ws]
+
+    def value(self, kind: int, w: float) -> float:
+        """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at w."""
+        return float(_scalar.value(kind, self._A, self._b, self._c, self._d, self.w0, self._dt, w))
+
+    def refine(self, kind: int, w: float) -> float | None:
+        """A root of the frequency function ``kind`` near w, or None."""
+        r, found = _scalar.refine_root(
+            kind, self._A, self._b, self._c, self._d, self.w0, self._dt, w
+        )
+        return float(r) if found else None
+
+    def root(self, kind: int, a: float, b: float) -> float | None:
+        """The root of the frequency function ``kind`` in a sign-changing [a, b], or None."""
+        r, status = _scalar.brentq(
+            kind,
+            self._A,
+            self._b,
+            self._c,
+            self._d,
+            self.w0,
+            self._dt,
+            a,
+            b,
+            1e-15 * b,
+            1e-15,
+            200,
+        )
+        return float(r) if status == 0 else None
 
 
 def _pencil_candidates(view: ContinuousView, kind: str) -> np.ndarray:
@@ -305,25 +297,20 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
 
 def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
     """Every crossing of the kind (rad/s), refined and checked on the reference."""
-    if kind == "gain":
+    k = _scalar.GAIN if kind == "gain" else _scalar.PHASE
 
-        def f_of(v: complex) -> float:
+    def f_of(v: complex) -> float:
+        if kind == "gain":
             return float(np.log(abs(v)))
+        return float(v.imag / abs(v)) if abs(v) > 0 else np.nan
 
-        def f(w: float) -> float:
-            return f_of(ref(w))
+    if kind == "gain":
 
         def ok(w: float) -> bool:
             v = ref(w)
             return bool(np.isfinite(v)) and abs(abs(v) - 1.0) <= _CHECK_TOL
 
     else:
-
-        def f_of(v: complex) -> float:
-            return float(v.imag / abs(v))
-
-        def f(w: float) -> float:
-            return f_of(ref(w))
 
         def ok(w: float) -> bool:
             v = ref(w)
@@ -332,12 +319,11 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
     found: list[float] = []
     with np.errstate(all="ignore"):
         for w in _pencil_candidates(view, kind):
-            try:
-                r = _refine(f, float(w))
-            except (ValueError, ZeroDivisionError):
-                continue
-            if r is None and np.isfinite(f(float(w))) and abs(f(float(w))) < _CHECK_TOL:
-                r = float(w)  # tangential touch
+            r = ref.refine(k, float(w))
+            if r is None:
+                f0 = ref.value(k, float(w))
+                if np.isfinite(f0) and abs(f0) < _CHECK_TOL:
+                    r = float(w)  # tangential touch
             if r is not None and ok(r):
                 found.append(r)
         found = _dedupe(found)
@@ -353,11 +339,8 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
                 continue
             if any(a < c < b for c in found):
                 continue
-            try:
-                r = brentq(f, a, b, xtol=1e-15 * b, rtol=1e-15, maxiter=200)
-            except (ValueError, RuntimeError):
-                continue
-            if ok(r):
+            r = ref.root(k, float(a), float(b))
+            if r is not None and ok(r):
                 found.append(r)
     return _dedupe(found)
 

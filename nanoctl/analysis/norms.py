@@ -21,7 +21,7 @@ from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 from scipy.optimize import minimize_scalar
 
 from nanoctl._blas import with_single_threaded_blas
-from nanoctl.analysis import _memo
+from nanoctl.analysis import _memo, _scalar
 from nanoctl.analysis._freqmap import continuous_view
 from nanoctl.analysis._json import jsonable
 from nanoctl.analysis._levelset import (
@@ -90,8 +90,26 @@ def _linf_continuous(R: Realization, rtol: float) -> tuple[float, float]:
         return level_crossings(A, B, Qx, Sx, Rx)
 
     ev = ResponseEvaluator(A, B, C, D)
+    local_max = None
+    if B.shape[1] == 1 and C.shape[0] == 1:
+        # SISO: the peak's bounded polish compiled (analysis._scalar; a linear solve per
+        # point instead of the modal sum, both exact to rounding)
+        a_, b_, c_ = (np.ascontiguousarray(X, dtype=float) for X in (A, B[:, 0], C[0]))
+        d_ = float(D[0, 0])
+
+        def local_max(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
+            x, fx, flag = _scalar.fminbound(
+                _scalar.NEG_ABS, a_, b_, c_, d_, 1.0, -1.0, lo, hi, xatol, 500
+            )
+            return (float(x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
+
     value, w = maximize_over_frequency(
-        lambda x: _sigma_max(ev, x), crossings, candidate_frequencies(A), d_inf, rtol=rtol
+        lambda x: _sigma_max(ev, x),
+        crossings,
+        candidate_frequencies(A),
+        d_inf,
+        rtol=rtol,
+        local_max=local_max,
     )
     return value, abs(w)
 
@@ -107,6 +125,21 @@ def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
     if Rr.n == 0 or not np.isfinite(w) or w >= wmax:
         return value, w
 
+    lo, hi = max(w * (1 - 1e-6), 0.0), min(w * (1 + 1e-6), wmax)
+    if Rr.m == 1 and Rr.p == 1:
+        # SISO: the compiled bounded search (scipy's algorithm, see analysis._scalar)
+        A, b, c = (np.ascontiguousarray(X, dtype=float) for X in (Rr.A, Rr.B[:, 0], Rr.C[0]))
+        d, dt = float(Rr.D[0, 0]), -1.0 if R.dt is None else float(R.dt)
+        best_w, best = w, -_scalar.value(_scalar.NEG_ABS, A, b, c, d, w0, dt, w) * gain
+        if hi > lo:
+            x, fx, _flag = _scalar.fminbound(
+                _scalar.NEG_ABS, A, b, c, d, w0, dt, lo, hi, 1e-15 * max(w, 1e-300), 500
+            )
+            if -fx * gain > best:
+                best_w, best = float(x), float(-fx * gain)
+        # an exactly singular (z I - A) (the solve's LinAlgError of the MIMO path)
+        return (best, best_w) if np.isfinite(best) else (value, w)
+
     # freqresp and norm(G, 2) at one point, with their arithmetic (the same products, the
     # same LAPACK solve and SVD) and without their per-call array handling
     eye, Bc = np.eye(Rr.n), Rr.B.astype(complex)
@@ -117,7 +150,6 @@ def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
         return float(np.linalg.svd(G, compute_uv=False).max()) * gain
 
     try:
-        lo, hi = max(w * (1 - 1e-6), 0.0), min(w * (1 + 1e-6), wmax)
         best_w, best = w, sig(w)
         if hi > lo:
             res = minimize_scalar(
