@@ -100,23 +100,110 @@ def rho_problem_data(
 ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, list[tuple[str, int]]]:
     """Clarabel data ``(A_c, b, q, cones)`` of the eliminated rho LMI: ``A_c x + s = b``,
     ``s`` in the cones (("zero", n m), then ("psd", n) for P >= 0 if ``psd``, then
-    ("psd", n) for the LMI), minimise ``q' x`` with x = (rho, upper triangle of P by rows)."""
-    M, b, q, cones = _dense(A, B, C, psd)
+    ("psd", n) for the LMI), minimise ``q' x`` with x = (rho, upper triangle of P by rows).
+
+    The entries are gathered from A, B and C by index tables (:func:`_gather`) with the
+    arithmetic of :func:`_dense` (hence of cvxpy), term by term: the same numbers, bit for
+    bit, without the dense (n(n+1)/2, n, n) products (measured 0.5 ms -> 0.05 ms for n = 8)."""
     n, m = B.shape
+    g = _gather(n, m, psd)
+    a = np.append(A.ravel(), 0.0)  # index n n: a term that is absent (0)
+    h = g.lmi_half_scale
+    data = np.empty(g.nnz)
+    data[g.lmi_at] = (h * a[g.t1] + h * a[g.t2]) + (h * a[g.t3] + h * a[g.t4])
+    CtC = C.T @ C
+    CtC = 0.5 * (CtC + CtC.T)
+    data[g.rho_at] = g.rho_scale * CtC[g.rho_i, g.rho_j]
+    data[g.eq_at] = -B.ravel()[g.eq_src]
+    data[g.psd_at] = g.psd_value
+    Ac = sp.csc_matrix((data, g.indices, g.indptr), shape=g.shape)
+    b = np.zeros(g.shape[0])
+    b[: n * m] = 0.0 - 0.5 * C.T.reshape(n * m, order="F")  # +0.0 where C is 0, as cvxpy
+    q = np.zeros(g.shape[1])
+    q[0] = -1.0
+    return Ac, b, q, g.cones
+
+
+@dataclass(frozen=True)
+class _Tables:
+    """Where each structural nonzero of the constraint matrix (CSC order) comes from."""
+
+    shape: tuple[int, int]
+    nnz: int
+    indices: np.ndarray
+    indptr: np.ndarray
+    cones: list[tuple[str, int]]
+    lmi_at: np.ndarray  # LMI rows, P columns: (h a[t1] + h a[t2]) + (h a[t3] + h a[t4])
+    t1: np.ndarray
+    t2: np.ndarray
+    t3: np.ndarray
+    t4: np.ndarray
+    lmi_half_scale: np.ndarray
+    rho_at: np.ndarray  # LMI rows, rho column: scale * CtC[i, j]
+    rho_i: np.ndarray
+    rho_j: np.ndarray
+    rho_scale: np.ndarray
+    eq_at: np.ndarray  # equality rows: -B.ravel()[eq_src]
+    eq_src: np.ndarray
+    psd_at: np.ndarray  # P >= 0 rows: constants
+    psd_value: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _gather(n: int, m: int, psd: bool) -> _Tables:
+    """Index tables of :func:`rho_problem_data`. With E[v] = e_k e_l' + e_l e_k' (or e_k e_k')
+    every entry of A'E[v], E[v] A and E[v] B is a single entry of A or B, or an exact zero
+    (the other products are 0 * x): so the entry of the LMI row of svec position (i, j) and
+    variable v is (h t1 + h t2) + (h t3 + h t4) with t1 = (A'E)[i, j], t2 = (EA)[i, j],
+    t3 = (A'E)[j, i], t4 = (EA)[j, i], as :func:`_dense` sums them."""
     rows, cols = _pattern(n, m, psd)
-    # cvxpy's sparsity pattern, explicit zeros included (every entry that depends on A, B
-    # or C): Clarabel's KKT ordering, hence its rounding, follows the pattern
-    Ac = sp.csc_matrix((M[rows, cols], (rows, cols)), shape=M.shape)
-    return Ac, b, q, cones
+    k, l_, i, j, scale = _structure(n)
+    nv, ns, neq = k.size, i.size, n * m
+    absent = n * n
+
+    def a_entry(cond1: np.ndarray, src1: np.ndarray, cond2: np.ndarray, src2: np.ndarray):
+        return np.where(cond1, src1, np.where(cond2, src2, absent))
+
+    cones: list[tuple[str, int]] = [("zero", neq)] + [("psd", n)] * (2 if psd else 1)
+    lmi0 = neq + (ns if psd else 0)  # first LMI row
+    is_lmi, is_eq = rows >= lmi0, rows < neq
+    is_psd = ~is_lmi & ~is_eq
+    at = np.arange(rows.size)
+    # LMI rows, P columns
+    sel = is_lmi & (cols > 0)
+    s, v = rows[sel] - lmi0, cols[sel] - 1
+    ks, ls, is_, js = k[v], l_[v], i[s], j[s]
+    t1 = a_entry(js == ls, ks * n + is_, js == ks, ls * n + is_)  # A[k, i] or A[l, i]
+    t2 = a_entry(is_ == ks, ls * n + js, is_ == ls, ks * n + js)  # A[l, j] or A[k, j]
+    t3 = a_entry(is_ == ls, ks * n + js, is_ == ks, ls * n + js)  # A[k, j] or A[l, j]
+    t4 = a_entry(js == ks, ls * n + is_, js == ls, ks * n + is_)  # A[l, i] or A[k, i]
+    lmi_at, h = at[sel], 0.5 * scale[s]
+    # LMI rows, rho column
+    sel_r = is_lmi & (cols == 0)
+    s_r = rows[sel_r] - lmi0
+    # equality rows (vec column-major: row = q n + p): -(E[v] B)[p, q]
+    p, qq, v = rows[is_eq] % n, rows[is_eq] // n, cols[is_eq] - 1
+    eq_src = np.where(p == k[v], l_[v] * m + qq, k[v] * m + qq)  # B[l, q] or B[k, q]
+    # P >= 0 rows: -scale of the svec entry
+    psd_value = -scale[rows[is_psd] - neq]
+    shape = (neq + ns * (2 if psd else 1), 1 + nv)
+    indptr = np.searchsorted(cols, np.arange(shape[1] + 1)).astype(np.int64)
+    return _Tables(
+        shape, rows.size, rows.astype(np.int64), indptr, cones,
+        lmi_at, t1, t2, t3, t4, h, at[sel_r], i[s_r], j[s_r], scale[s_r],
+        at[is_eq], eq_src, at[is_psd], psd_value,
+    )  # fmt: skip
 
 
 @functools.lru_cache(maxsize=16)
 def _pattern(n: int, m: int, psd: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of the structural nonzeros: the entries nonzero for all-ones data
-    (no cancellation is possible there: every coefficient is a sum of products of data
-    entries with positive weights)."""
+    """Rows and columns of the structural nonzeros (column by column: the CSC order): the
+    entries nonzero for all-ones data (no cancellation is possible there: every coefficient
+    is a sum of products of data entries with positive weights). cvxpy's sparsity pattern,
+    explicit zeros included (every entry that depends on A, B or C): Clarabel's KKT
+    ordering, hence its rounding, follows the pattern."""
     M = _dense(np.ones((n, n)), np.ones((n, m)), np.ones((m, n)), psd)[0]
-    r, c = np.nonzero(M.T)  # column by column: the CSC order
+    r, c = np.nonzero(M.T)
     return c, r
 
 

@@ -471,16 +471,36 @@ def _certificate(
     """(min eig of -KYP, min eig of P, verified) in normalised units."""
     K = _kyp_block(R, P, kind, value)
     kmin = float(np.min(np.linalg.eigvalsh(-K)))
-    pmin = float(np.min(np.linalg.eigvalsh(0.5 * (P + P.T)))) if P.size else 0.0
     # scale of the terms the block is made of (what its rounding and the solver's
-    # accuracy are relative to)
-    nP = float(np.linalg.norm(P, 2)) if P.size else 0.0
-    nA, nB = float(np.linalg.norm(R.A, 2)), float(np.linalg.norm(R.B, 2))
-    nC, nD = float(np.linalg.norm(R.C, 2)), float(np.linalg.norm(R.D, 2))
+    # accuracy are relative to); through the memo: one index computation checks the same
+    # P and R several times (the rho certificate, then the passivity one at index 0)
+    pmin, nP = _memo.memo("kyp_storage", (P,), lambda: _storage_terms(P))
+    nA, nB, nC, nD = _memo.memo(
+        "kyp_norms", (R.A, R.B, R.C, R.D), lambda: tuple(map(_norm2, (R.A, R.B, R.C, R.D)))
+    )
     v = abs(value) if np.isfinite(value) else 0.0
     idx = v * (1.0 + (nC + nD) ** 2) if kind == "rho" else v
     sc = max(1.0, nP * (nA + 1.0) * (nA + nB + 1.0) + nC + nD + idx)
     return kmin, pmin, (kmin >= -tol * sc and pmin >= -tol * max(1.0, nP))
+
+
+def _norm2(X: np.ndarray) -> float:
+    """Spectral norm; for a single row or column (B, C and D of a SISO port) the Euclidean
+    norm of its entries, the same number without an SVD."""
+    if min(X.shape, default=0) <= 1:
+        return float(np.linalg.norm(X))
+    return float(np.linalg.norm(X, 2))
+
+
+def _storage_terms(P: np.ndarray) -> tuple[float, float]:
+    """(min eig of the symmetric part of P, 2-norm of P); (0, 0) for an empty P. The solvers'
+    P are symmetric (assembled from one triangle), so the norm is the largest |eigenvalue|
+    of the same eigvalsh; a P that is not symmetric gets its SVD."""
+    if not P.size:
+        return 0.0, 0.0
+    lam = np.linalg.eigvalsh(0.5 * (P + P.T))
+    nP = max(-float(lam[0]), float(lam[-1])) if np.array_equal(P, P.T) else _norm2(P)
+    return float(lam[0]), nP
 
 
 def _stability(R: Realization) -> tuple[bool, bool]:
@@ -536,17 +556,17 @@ def _unstable_zero(R: Realization) -> _UnstableZero | None:
     N = np.zeros((n + m, n + m))
     N[:n, :n] = np.eye(n)
     try:
+        # the zeros alone first (a third of the time of the zeros with their directions):
+        # the stable zeros of the usual case need no direction
+        alpha, beta = eig(M, N, right=False, homogeneous_eigvals=True)
+        if not _unstable_candidates(alpha, beta, R.dt is not None).any():
+            return None
         (alpha, beta), vr = eig(M, N, right=True, homogeneous_eigvals=True)
     except (np.linalg.LinAlgError, ValueError):
         return None
     scale = max(1.0, float(np.linalg.norm(M, 2)))
-    for k in range(alpha.size):
-        if abs(beta[k]) <= 1e-12 * max(1.0, abs(alpha[k])):
-            continue
+    for k in np.flatnonzero(_unstable_candidates(alpha, beta, R.dt is not None)):
         z = complex(alpha[k] / beta[k])
-        dist = z.real / max(1.0, abs(z)) if R.dt is None else abs(z) - 1.0
-        if not dist > ZERO_MARGIN:
-            continue
         v = vr[:, k] / np.linalg.norm(vr[:, k])
         u0 = v[n:]
         res = float(np.linalg.norm(M @ v - z * (N @ v))) / (scale * max(1.0, abs(z)))
@@ -555,6 +575,16 @@ def _unstable_zero(R: Realization) -> _UnstableZero | None:
         if np.linalg.norm(R.C.T @ u0) > 1e-8 * max(1.0, float(np.linalg.norm(R.C, 2))):
             return _UnstableZero(z, res)
     return None
+
+
+def _unstable_candidates(alpha: np.ndarray, beta: np.ndarray, discrete: bool) -> np.ndarray:
+    """Which homogeneous eigenvalues (alpha, beta) of the zero pencil are finite and farther
+    than ZERO_MARGIN outside the stability region (a boolean mask)."""
+    finite = np.abs(beta) > 1e-12 * np.maximum(1.0, np.abs(alpha))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(finite, alpha / np.where(finite, beta, 1.0), 0.0)
+    dist = np.abs(z) - 1.0 if discrete else z.real / np.maximum(1.0, np.abs(z))
+    return finite & (dist > ZERO_MARGIN)
 
 
 def _no_finite_rho(Rn: Realization, w0: float) -> str:

@@ -352,3 +352,26 @@ def test_sweep_user_port_rho_is_the_frequency_domain_minimum(sample, point):
     rho_ref = min(best.fun, values[k]) * float(su[0] / sy[0])
     assert r.output_feedback <= rho_ref * (1.0 + 1e-9)
     assert r.output_feedback == pytest.approx(rho_ref, rel=1e-5)
+
+
+@pytest.mark.parametrize("n, m", [(8, 1), (5, 2), (3, 3), (1, 1)])
+@pytest.mark.parametrize("psd", [False, True])
+def test_direct_rho_data_is_the_dense_assembly_bit_for_bit(n, m, psd):
+    # the index tables of _kyp_conic gather each coefficient with the arithmetic of the dense
+    # assembly (the one checked against cvxpy's matrices in tests/test_sweep.py): the same
+    # numbers, signs of zeros included, and the same sparsity pattern
+    import scipy.sparse as sp
+
+    from nanoctl.analysis import _kyp_conic as kc
+
+    rng = np.random.default_rng(n * 10 + m)
+    A, B, C = rng.standard_normal((n, n)), rng.standard_normal((n, m)), rng.standard_normal((m, n))
+    A[0, -1] = 0.0  # an exact zero among the data
+    M, b, q, cones = kc._dense(A, B, C, psd)
+    rows, cols = kc._pattern(n, m, psd)
+    ref = sp.csc_matrix((M[rows, cols], (rows, cols)), shape=M.shape)
+    Ac, b2, q2, cones2 = kc.rho_problem_data(A, B, C, psd)
+    assert np.array_equal(Ac.indptr, ref.indptr) and np.array_equal(Ac.indices, ref.indices)
+    assert np.array_equal(Ac.data, ref.data)
+    assert np.array_equal(np.signbit(Ac.data), np.signbit(ref.data))
+    assert np.array_equal(b2, b) and np.array_equal(q2, q) and cones2 == cones
