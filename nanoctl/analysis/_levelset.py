@@ -17,13 +17,16 @@ singular frequencies are those where g is a singular value of G(j w); with
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
-from scipy.linalg import eig
+from scipy.linalg import eig, get_lapack_funcs
 from scipy.optimize import minimize_scalar
 
 from nanoctl.analysis import _memo
+
+_DGGEV = get_lapack_funcs("ggev", dtype=np.float64)
 
 LocalMax = Callable[[float, float, float], "tuple[float, float] | None"]
 """``local_max(lo, hi, xatol)``: (w, f(w)) of a local maximum of f on [lo, hi], or None."""
@@ -47,7 +50,13 @@ def _hamiltonian(
     n = A.shape[0]
     Ri_C = np.linalg.solve(Rx, np.hstack([Sx.T, B.T]))  # Rx^-1 [Sx', B']
     Bphi = np.vstack([B, -Sx])
-    return np.block([[A, np.zeros((n, n))], [-Qx, -A.T]]) - Bphi @ Ri_C
+    H = np.empty((2 * n, 2 * n))  # [[A, 0], [-Qx, -A']], filled in place (np.block is slow)
+    H[:n, :n] = A
+    H[:n, n:] = 0.0
+    H[n:, :n] = -Qx
+    H[n:, n:] = -A.T
+    H -= Bphi @ Ri_C
+    return H
 
 
 def hamiltonian_eigenvalues(
@@ -63,8 +72,18 @@ class SingularPencilError(ArithmeticError):
     """The pencil is singular: the function whose zeros are sought vanishes identically."""
 
 
+@functools.cache
+def _ggev_workspace(n: int) -> int:
+    """LAPACK dggev's optimal workspace for order n (the size query scipy's eig makes)."""
+    Z = np.zeros((n, n))
+    return int(_DGGEV(Z, Z, lwork=-1)[-2][0])
+
+
 def finite_pencil_eigenvalues(M: np.ndarray, N: np.ndarray) -> np.ndarray:
     """Finite generalised eigenvalues of the pencil M - s N (N singular allowed).
+
+    Real pencils go straight to LAPACK's dggev with the workspace scipy's ``eig`` would
+    query (the same routine and arguments, without its per-call checks and size query).
 
     Raises
     ------
@@ -73,7 +92,13 @@ def finite_pencil_eigenvalues(M: np.ndarray, N: np.ndarray) -> np.ndarray:
     """
     if M.shape[0] == 0:
         return np.zeros(0, dtype=complex)
-    alpha, beta = eig(M, N, right=False, homogeneous_eigvals=True)
+    if M.dtype == np.float64 and N.dtype == np.float64 and np.all(np.isfinite(M)):
+        ar, ai, beta, _vl, _vr, _work, info = _DGGEV(M, N, 0, 0, _ggev_workspace(M.shape[0]), 0, 0)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"generalized eig algorithm (ggev) failed: info {info}")
+        alpha = ar + 1j * ai
+    else:
+        alpha, beta = eig(M, N, right=False, homogeneous_eigvals=True)
     scale = max(1.0, float(np.abs(M).max()))
     tiny = 1e-13 * scale
     if np.any((np.abs(alpha) <= tiny) & (np.abs(beta) <= 1e-13)):
@@ -88,15 +113,17 @@ def popov_pencil_zeros(
     """Zeros of the Popov function from the extended (2n + m) pencil, which needs no
     inverse of Rx (Rx may be singular)."""
     n, m = B.shape
-    Z = np.zeros
-    M = np.block([[A, Z((n, n)), B], [-Qx, -A.T, -Sx], [Sx.T, B.T, Rx]])
-    N = np.block(
-        [
-            [np.eye(n), Z((n, n)), Z((n, m))],
-            [Z((n, n)), np.eye(n), Z((n, m))],
-            [Z((m, n)), Z((m, n)), Z((m, m))],
-        ]
-    )
+    M = np.zeros((2 * n + m, 2 * n + m))  # [[A, 0, B], [-Qx, -A', -Sx], [Sx', B', Rx]]
+    M[:n, :n] = A
+    M[:n, 2 * n :] = B
+    M[n : 2 * n, :n] = -Qx
+    M[n : 2 * n, n : 2 * n] = -A.T
+    M[n : 2 * n, 2 * n :] = -Sx
+    M[2 * n :, :n] = Sx.T
+    M[2 * n :, n : 2 * n] = B.T
+    M[2 * n :, 2 * n :] = Rx
+    N = np.zeros_like(M)
+    N[: 2 * n, : 2 * n] = np.eye(2 * n)
     return finite_pencil_eigenvalues(M, N)
 
 

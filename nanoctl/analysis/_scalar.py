@@ -26,7 +26,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["GAIN", "NEG_ABS", "PHASE", "brentq", "fminbound", "refine_root", "value"]
+__all__ = [
+    "GAIN",
+    "NEG_ABS",
+    "PHASE",
+    "brentq",
+    "fminbound",
+    "refine_root",
+    "response",
+    "value",
+    "values",
+]
 
 GAIN, PHASE, NEG_ABS = 0, 1, 2
 
@@ -77,6 +87,24 @@ def value(
     if kind == PHASE:
         return v.imag / a if a > 0.0 else np.nan
     return -a
+
+
+@njit(cache=True, error_model="numpy")
+def values(
+    kind: int,
+    A: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: float,
+    w0: float,
+    dt: float,
+    ws: np.ndarray,
+) -> np.ndarray:
+    """:func:`value` at each frequency of ``ws`` (rad/s)."""
+    out = np.empty(ws.size)
+    for i in range(ws.size):
+        out[i] = value(kind, A, b, c, d, w0, dt, ws[i])
+    return out
 
 
 @njit(cache=True, error_model="numpy")

@@ -209,9 +209,18 @@ class _Reference:
             return complex(self._d)
         return complex(_scalar.response(self._A, self._b, self._c, self._d, self.point(w)))
 
-    def many(self, ws: np.ndarray) -> list[complex]:
-        """``[self(w) for w in ws]``."""
-        return [self(float(w)) for w in ws]
+    def values(self, kind: int, ws: np.ndarray) -> np.ndarray:
+        """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at each w."""
+        return _scalar.values(
+            kind,
+            self._A,
+            self._b,
+            self._c,
+            self._d,
+            self.w0,
+            self._dt,
+            np.ascontiguousarray(ws, dtype=float),
+        )
 
     def value(self, kind: int, w: float) -> float:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at w."""
@@ -259,9 +268,15 @@ def _pencil_candidates(view: ContinuousView, kind: str) -> np.ndarray:
     else:
         if n == 0:
             return np.zeros(0)
-        Z = np.zeros
-        M = np.block([[A, Z((n, n)), B], [Z((n, n)), -A, B], [C, C, Z((1, 1))]])
-        N = np.block([[np.eye(2 * n), Z((2 * n, 1))], [Z((1, 2 * n)), Z((1, 1))]])
+        M = np.zeros((2 * n + 1, 2 * n + 1))  # [[A, 0, B], [0, -A, B], [C, C, 0]]
+        M[:n, :n] = A
+        M[n : 2 * n, n : 2 * n] = -A
+        M[:n, 2 * n :] = B
+        M[n : 2 * n, 2 * n :] = B
+        M[2 * n :, :n] = C
+        M[2 * n :, n : 2 * n] = C
+        N = np.zeros_like(M)
+        N[: 2 * n, : 2 * n] = np.eye(2 * n)
         try:
             z = finite_pencil_eigenvalues(M, N)
         except SingularPencilError:
@@ -299,11 +314,6 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
     """Every crossing of the kind (rad/s), refined and checked on the reference."""
     k = _scalar.GAIN if kind == "gain" else _scalar.PHASE
 
-    def f_of(v: complex) -> float:
-        if kind == "gain":
-            return float(np.log(abs(v)))
-        return float(v.imag / abs(v)) if abs(v) > 0 else np.nan
-
     if kind == "gain":
 
         def ok(w: float) -> bool:
@@ -333,7 +343,7 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
         for c in found:
             probes += [c * (1 - 1e-7), c * (1 + 1e-7)]
         probes = np.unique(np.array(probes))
-        vals = np.array([f_of(v) for v in ref.many(probes)])
+        vals = ref.values(k, probes)
         for a, b, fa, fb in zip(probes[:-1], probes[1:], vals[:-1], vals[1:], strict=True):
             if not (np.isfinite(fa) and np.isfinite(fb)) or np.sign(fa) == np.sign(fb):
                 continue
