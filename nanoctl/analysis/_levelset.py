@@ -255,6 +255,20 @@ def maximize_over_frequency(
         best, w_best = float(vals[i]), float(w[i])
     else:
         best, w_best = float(value_at_infinity), np.inf
+    # the grid's best value starts the search (fewer level-set steps from a higher level)
+    # and guards it (see _completion_grid)
+    grid = _completion_grid(w)
+    with np.errstate(all="ignore"):
+        gvals = np.asarray(f(grid), dtype=float) if grid.size else grid
+    from_grid: tuple[float, float] | None = None
+    if gvals.size and np.any(np.isfinite(gvals)):
+        k = int(np.nanargmax(gvals))
+        # beyond the search's own accuracy only: a grid value that exceeds the limit at
+        # infinity by rounding must not replace it
+        if gvals[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
+            best, w_best = float(gvals[k]), float(grid[k])
+            a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+            from_grid = (float(min(a, b)), float(max(a, b)))
     bracket: tuple[float, float] | None = None
     for _ in range(max_iter):
         level = best + 2.0 * (rtol * abs(best) + atol) + 1e-300
@@ -268,9 +282,11 @@ def maximize_over_frequency(
             break
         best, w_best = float(v[j]), float(mids[j])
         bracket = (float(xs[j]), float(xs[j + 1]))
+    if bracket is None:
+        bracket = from_grid  # the peak is the grid's: refine it between its neighbours
     if bracket is not None and np.isfinite(w_best) and bracket[1] > bracket[0]:
         best, w_best = _polish(f, bracket, best, w_best, local_max)
-    return _grid_completion(f, w, best, w_best, rtol, atol, local_max)
+    return best, w_best
 
 
 def _scipy_local_max(
@@ -305,37 +321,21 @@ def _polish(
 
 
 GRID_POINTS_PER_DECADE = 40
-"""Density of the completion grid of :func:`maximize_over_frequency`."""
+"""Density of the starting grid of :func:`maximize_over_frequency` (:func:`_completion_grid`)."""
 
 
-def _grid_completion(
-    f: Callable[[np.ndarray], np.ndarray],
-    candidates: np.ndarray,
-    best: float,
-    w_best: float,
-    rtol: float,
-    atol: float,
-    local_max: LocalMax | None = None,
-) -> tuple[float, float]:
-    """Check the level-set result on a log grid spanning the candidates (a decade beyond
-    each end, both signs): where the Hamiltonian is ill conditioned its near-imaginary
-    eigenvalues can leave the tolerance band around the axis, and the search then stops at
-    a lower local peak (measured: a flat |S - 1/2| maximum of an AFM-EVM loop missed by 3 %).
-    A grid value above the result (beyond the search's own accuracy) replaces it, refined
-    by a bounded scalar maximisation between its grid neighbours. When the level-set result
-    is right, nothing changes."""
+def _completion_grid(candidates: np.ndarray) -> np.ndarray:
+    """Log grid spanning the candidates (a decade beyond each end, both signs) on which
+    :func:`maximize_over_frequency` evaluates f before its level-set steps. It guards the
+    search: where the Hamiltonian is ill conditioned its near-imaginary eigenvalues can
+    leave the tolerance band around the axis, and a search started low then stopped at a
+    lower local peak (measured: a flat |S - 1/2| maximum of an AFM-EVM loop missed by 3 %);
+    started from the grid's best value, it ends at least there, refined between the grid
+    neighbours. It also saves level-set steps (measured: 6 -> 3 Hamiltonian eigenvalue
+    problems for the disk margin of a sampled haptic loop)."""
     wpos = np.abs(candidates[np.isfinite(candidates) & (candidates != 0)])
     if wpos.size == 0:
-        return best, w_best
+        return np.zeros(0)
     lo, hi = np.log10(wpos.min()) - 1.0, np.log10(wpos.max()) + 1.0
     g = np.logspace(lo, hi, max(int(np.ceil((hi - lo) * GRID_POINTS_PER_DECADE)), 2) + 1)
-    grid = np.concatenate([-g[::-1], g])
-    with np.errstate(all="ignore"):
-        vals = np.asarray(f(grid), dtype=float)
-    if not np.any(np.isfinite(vals)):
-        return best, w_best
-    k = int(np.nanargmax(vals))
-    if not vals[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
-        return best, w_best
-    a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-    return _polish(f, (min(a, b), max(a, b)), float(vals[k]), float(grid[k]), local_max)
+    return np.concatenate([-g[::-1], g])
