@@ -203,6 +203,34 @@ def _pow2(x: np.ndarray | float) -> np.ndarray:
     return np.exp2(np.round(np.log2(x)))
 
 
+@njit(cache=True)
+def _quasi_triangular_moduli(A: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """Eigenvalue moduli of a real quasi-upper-triangular matrix (a real Schur form and its
+    diagonal scalings: 1 x 1 blocks and 2 x 2 blocks of complex pairs, |l|^2 = det), or an
+    empty array if A is not of that form (then the caller computes the eigenvalues)."""
+    n = A.shape[0]
+    empty = np.zeros(0)
+    for i in range(n):
+        for j in range(i - 1):
+            if A[i, j] != 0.0:
+                return empty
+    out = np.empty(n)
+    i = 0
+    while i < n:
+        if i + 1 < n and A[i + 1, i] != 0.0:
+            a, b, c, d = A[i, i], A[i, i + 1], A[i + 1, i], A[i + 1, i + 1]
+            disc = (a - d) * (a - d) + 4.0 * b * c
+            if disc >= 0.0 or (i + 2 < n and A[i + 2, i + 1] != 0.0):
+                return empty  # real pair in a 2 x 2 block, or a longer unreduced run
+            m = np.sqrt(a * d - b * c)
+            out[i], out[i + 1] = m, m
+            i += 2
+        else:
+            out[i] = abs(A[i, i])
+            i += 1
+    return out
+
+
 def characteristic_frequency(A: np.ndarray) -> float:
     """Characteristic frequency in rad/s of a continuous-time state matrix: the geometric
     mean of the smallest and the largest nonzero pole modulus (1.0 if all poles are zero).
@@ -216,7 +244,9 @@ def characteristic_frequency(A: np.ndarray) -> float:
     """
     if A.shape[0] == 0:
         return 1.0
-    mods = np.abs(_memo.eigvals(A))
+    mods = _quasi_triangular_moduli(np.ascontiguousarray(A, dtype=float))
+    if mods.size == 0:  # not in real Schur form
+        mods = np.abs(_memo.eigvals(A))
     big = mods.max()
     if not np.isfinite(big):
         raise NanoctlValueError("state matrix has non-finite eigenvalues")

@@ -101,3 +101,29 @@ def test_diagonal_scaling_refuses_scalar_maps():
 def test_bad_options(bad):
     with pytest.raises(NanoctlValueError):
         normalize(cantilever(), **bad)
+
+
+def test_characteristic_frequency_reads_schur_forms_without_an_eigensolver():
+    # the moduli of a real Schur form (and of its diagonal scalings) come from its 1 x 1
+    # and 2 x 2 blocks; they must equal LAPACK's eigenvalue moduli to rounding, and any
+    # matrix not of that form must be left to the eigensolver
+    from scipy.linalg import schur
+
+    from nanoctl.analysis.scaling import _quasi_triangular_moduli, characteristic_frequency
+
+    rng = np.random.default_rng(3)
+    for n in range(1, 13):
+        for _ in range(20):
+            A = rng.standard_normal((n, n)) * 10.0 ** rng.uniform(-3, 3)
+            T = schur(A, output="real")[0]
+            d = 2.0 ** rng.integers(-20, 20, n)
+            for M in (T, T * d[None, :] / d[:, None]):
+                got = np.sort(_quasi_triangular_moduli(M))
+                ref = np.sort(np.abs(np.linalg.eigvals(M)))
+                np.testing.assert_allclose(got, ref, rtol=0, atol=4e-15 * ref.max())
+    full = rng.standard_normal((5, 5))
+    assert _quasi_triangular_moduli(full).size == 0
+    real_pair = np.array([[1.0, 2.0], [0.5, 3.0]])  # a 2 x 2 block with real eigenvalues
+    assert _quasi_triangular_moduli(real_pair).size == 0
+    lam = np.abs(np.linalg.eigvals(full))
+    assert characteristic_frequency(full) == pytest.approx(np.sqrt(lam.min() * lam.max()))
