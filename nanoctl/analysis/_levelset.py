@@ -21,6 +21,7 @@ import functools
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 from scipy.linalg import eig, get_lapack_funcs
 from scipy.optimize import minimize_scalar
 
@@ -142,8 +143,16 @@ to rounding (measured: the crossings of an 8-state admittance port at w ~ 8 were
 minimum of Re G reported at Nyquist); the pencil needs no inverse of Rx."""
 
 
-def _norm1(X: np.ndarray) -> float:
-    return float(np.abs(X).sum(axis=0).max()) if X.size else 0.0
+@njit(cache=True)
+def _norm1(X: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> float:  # pragma: no cover
+    """1-norm (largest absolute column sum) of the block X[r0:r1, c0:c1]; 0 if empty."""
+    best = 0.0
+    for j in range(c0, c1):
+        s = 0.0
+        for i in range(r0, r1):
+            s += abs(X[i, j])
+        best = max(best, s)
+    return best
 
 
 def _hamiltonian_growth(A: np.ndarray, H: np.ndarray) -> float:
@@ -151,9 +160,10 @@ def _hamiltonian_growth(A: np.ndarray, H: np.ndarray) -> float:
     scaling diag(I, a I) (which trades the off-diagonal blocks against each other): the
     rounding error of its eigenvalues is eps times this growth, relative to the scale of A."""
     n = A.shape[0]
-    diag = max(_norm1(H[:n, :n]), _norm1(H[n:, n:]))
-    off = np.sqrt(_norm1(H[:n, n:]) * _norm1(H[n:, :n]))
-    scale = _norm1(A)
+    m = 2 * n
+    diag = max(_norm1(H, 0, n, 0, n), _norm1(H, n, m, n, m))
+    off = np.sqrt(_norm1(H, 0, n, n, m) * _norm1(H, n, m, 0, n))
+    scale = _norm1(A, 0, n, 0, n)
     if scale == 0.0:
         return 1.0 if diag == 0.0 and off == 0.0 else np.inf
     return max(diag, off) / scale

@@ -162,9 +162,14 @@ def _perturbation_system(R: Realization, skew: float) -> Realization | None:
     """M = (I + L)^-1 + (skew - 1)/2 I, or None if the nominal closed loop is unstable."""
     k = R.m
     E = np.eye(k) + R.D
-    if np.linalg.cond(E) > 1e12:
-        return None
-    Ei = np.linalg.inv(E)
+    if k == 1:  # what cond and inv give for 1 x 1, without the SVD
+        if E[0, 0] == 0.0:
+            return None
+        Ei = 1.0 / E
+    else:
+        if np.linalg.cond(E) > 1e12:
+            return None
+        Ei = np.linalg.inv(E)
     A = R.A - R.B @ Ei @ R.C
     if A.shape[0]:
         lam = _memo.eigvals(A)
