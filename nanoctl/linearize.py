@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import control as ct
@@ -48,8 +48,11 @@ def _force_rows(model: HybridModel, op: OperatingPoint) -> tuple[np.ndarray, np.
         raise NanoctlValueError("linearize: the gap must not depend directly on plant inputs")
     tp = model.params.tipsample
     kf = float(model.tipsample.stiffness(float(op.gap_m), bool(op.meniscus)))
-    kd = -tp.contact_damping_n_s_per_m if (
-        tp.contact_enabled and op.gap_m < tp.interatomic_distance_m) else 0.0
+    kd = (
+        -tp.contact_damping_n_s_per_m
+        if (tp.contact_enabled and op.gap_m < tp.interatomic_distance_m)
+        else 0.0
+    )
     gap_rate_u = cg @ B
     if abs(gap_rate_u[iF]) > 0.0:
         raise NanoctlValueError("linearize: the tip force acts directly on the gap rate")
@@ -62,7 +65,8 @@ def _force_rows(model: HybridModel, op: OperatingPoint) -> tuple[np.ndarray, np.
 @dataclass(frozen=True)
 class _Lin:
     """A linearised plant: matrices with named inputs and outputs (``gap``: the gap
-    deviation; ``F_ts``: the tip force, last output)."""
+    deviation; ``F_ts``: the tip force, last output); or, with a period ``dt``, the exact
+    sampled-data model (:func:`_sampled_lin`)."""
 
     A: np.ndarray
     B: np.ndarray
@@ -70,6 +74,12 @@ class _Lin:
     D: np.ndarray
     ins: list[str]
     outs: list[str]
+    dt: float = 0.0
+    #: its zero-order-hold discretisations by (period, state scale): a batch analysis
+    #: linearises all its samples before their loops, which outlives the small _zoh cache
+    discretised: dict[bytes, tuple[np.ndarray, np.ndarray]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
 
 
 def _plant_jacobian(model: HybridModel, op: OperatingPoint) -> _Lin:
@@ -126,6 +136,32 @@ def _close(A, B, C, D, iu: int, iy: int, gain: float):
     return A + np.outer(bu, rx), B + np.outer(bu, ru), C + np.outer(du, rx), D + np.outer(du, ru)
 
 
+# linearised plants kept per chain (see _jacobian); a chain linearised at many points keeps
+# the last ones only
+_LIN_CACHE_SIZE = 32
+
+
+def _jacobian(chain: Chain, model: HybridModel, op: OperatingPoint, *, closed: bool) -> _Lin:
+    """``_plant_jacobian(model, op)``, with the continuous saturations closed if ``closed``,
+    memoised on the chain: the pole check, the loops and the user port of one operating
+    point linearise the same few models. The result is shared: read it, do not modify it."""
+    closed = bool(closed and model.saturations)
+    cache = getattr(chain, "_reductions", None)
+    key = ("lin", id(model), id(op), closed)
+    hit = cache.get(key) if cache is not None else None
+    if hit is not None and hit[0] is model and hit[1] is op:
+        return hit[2]
+    lin = _jacobian(chain, model, op, closed=False) if closed else _plant_jacobian(model, op)
+    if closed:
+        lin = _close_saturations(lin, model)
+    if cache is not None:
+        cache[key] = (model, op, lin)
+        lins = [k for k in cache if isinstance(k, tuple) and k[0] == "lin"]
+        for k in lins[: max(len(lins) - _LIN_CACHE_SIZE, 0)]:
+            del cache[k]
+    return lin
+
+
 _ZOH_CACHE: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -133,8 +169,11 @@ def _zoh(A: np.ndarray, B: np.ndarray, h: float, scale: np.ndarray):
     """Exact zero-order-hold discretisation, in scaled states (the SI states span 1e-10 to
     1e-1): one Van Loan block exponential (Van Loan, IEEE TAC 1978). The last few results
     are cached (an analysis discretises the same plant for its poles and for each loop)."""
-    key = b"".join(np.ascontiguousarray(M, dtype=float).tobytes() for M in (A, B, scale)) + \
-        np.float64(h).tobytes() + np.int64(A.shape[0]).tobytes()
+    key = (
+        b"".join(np.ascontiguousarray(M, dtype=float).tobytes() for M in (A, B, scale))
+        + np.float64(h).tobytes()
+        + np.int64(A.shape[0]).tobytes()
+    )
     hit = _ZOH_CACHE.get(key)
     if hit is not None:
         return hit[0].copy(), hit[1].copy()
@@ -157,8 +196,9 @@ def _zoh_uncached(A: np.ndarray, B: np.ndarray, h: float, scale: np.ndarray):
     return Phi, Gam
 
 
-def _names(requested: Sequence[str] | None, default: Sequence[str], allowed: Sequence[str],
-           what: str) -> list[str]:
+def _names(
+    requested: Sequence[str] | None, default: Sequence[str], allowed: Sequence[str], what: str
+) -> list[str]:
     names = list(default if requested is None else requested)
     bad = [n for n in names if n not in allowed]
     if bad:
@@ -214,22 +254,22 @@ def linearize(
             "linearize(discrete=True): this chain's RTWS is continuous; a discrete model is "
             "exact only for the sampled chain (Chain(params, rtws='sampled'))"
         )
-    lin = _close_saturations(_plant_jacobian(model, op), model)
+    lin = _jacobian(chain, model, op, closed=True)
     if not discrete:
         in_default = [*model.held, *model.external]
         in_names = _names(inputs, in_default, lin.ins, "inputs")
         allowed_out = [o for o in lin.outs if o not in model.held]
         out_sel = _names(outputs, allowed_out, allowed_out, "outputs")
-        iu = [lin.ins.index(n) for n in in_names]
-        iy = [lin.outs.index(n) for n in out_sel]
-        return ct.ss(lin.A, lin.B[:, iu], lin.C[iy], lin.D[np.ix_(iy, iu)], inputs=in_names,
-                     outputs=out_sel, states=list(model.continuous.state_labels),
-                     name=_sysname("chain", op.name))
+        return _selected(lin, in_names, out_sel, 0, list(model.continuous.state_labels), op.name)
     return _sampled(model, op, lin, inputs, outputs)
 
 
-def _sampled(model: HybridModel, op: OperatingPoint, lin: _Lin, inputs, outputs,
-             cut_held: str | None = None) -> ct.StateSpace:
+def _sampled_lin(model: HybridModel, lin: _Lin, cut_held: str | None = None) -> _Lin:
+    """The plant ``lin`` discretised by zero-order hold and joined with the RTWS: the exact
+    sampled-data model, every input and output (state ``[plant; RTWS]``; inputs: the
+    plant's non-held inputs, then the held ones as additive disturbances; outputs: the
+    plant's, then the RTWS commands). With ``cut_held``, that RTWS output does not reach
+    the plant (its input slot stays)."""
     A, B, C, D, ins, out_names = lin.A, lin.B, lin.C, lin.D, lin.ins, lin.outs
     Dsys = model.discrete
     T = float(Dsys.dt)
@@ -238,48 +278,100 @@ def _sampled(model: HybridModel, op: OperatingPoint, lin: _Lin, inputs, outputs,
     ih = [ins.index(h) for h in model.held]
     im = [out_names.index(m) for m in model.measured]
     other = [i for i in range(len(ins)) if i not in ih]
-    if np.any(D[np.ix_(im, ih)] != 0.0):
+    if np.any(D[im][:, ih] != 0.0):
         raise NanoctlValueError(
             "linearize: a measured signal depends directly on a held RTWS output (algebraic "
             "loop through the sampler)"
         )
-    Phi, Gam = _zoh(A, B, T, np.asarray(model.state_scale, dtype=float))
-    Cm, Dmo = C[im], D[np.ix_(im, other)]
+    scale = np.asarray(model.state_scale, dtype=float)
+    key = np.float64(T).tobytes() + scale.tobytes()
+    if key not in lin.discretised:
+        lin.discretised[key] = _zoh(A, B, T, scale)
+    Phi, Gam = lin.discretised[key]
+    Cm, Dmo = C[im], D[im][:, other]
     # RTWS output u_h = Cd z + Dd (Cm x + Dmo uo); the plant receives S u_h + d_h
     S = np.eye(len(ih))
     if cut_held is not None:
         S[model.held.index(cut_held), model.held.index(cut_held)] = 0.0
     Uh_x, Uh_z, Uh_o = Dd @ Cm, Cd, Dd @ Dmo
     Gh, Go = Gam[:, ih], Gam[:, other]
-    # closed-loop state [x; z]; inputs [uo (F_ts, external), d_h]
-    Acl = np.block([
-        [Phi + Gh @ S @ Uh_x, Gh @ S @ Uh_z],
-        [Bd @ Cm, Ad],
-    ])
-    Bcl = np.block([
-        [Go + Gh @ S @ Uh_o, Gh],
-        [Bd @ Dmo, np.zeros((nz, len(ih)))],
-    ])
     Dh = D[:, ih]
-    Ccl_plant = np.hstack([C + Dh @ S @ Uh_x, Dh @ S @ Uh_z])
-    Dcl_plant = np.hstack([D[:, other] + Dh @ S @ Uh_o, Dh])
-    Ccl_held = np.hstack([Uh_x, Uh_z])
-    Dcl_held = np.hstack([Uh_o, np.zeros((len(ih), len(ih)))])
-    in_names_all = [ins[i] for i in other] + list(model.held)
-    plant_outs = [o for o in out_names]
-    out_all = plant_outs + [f"{h}" for h in model.held]
-    Cc = np.vstack([Ccl_plant, Ccl_held])
-    Dc = np.vstack([Dcl_plant, Dcl_held])
-    # a held name appears twice (plant input slot output rows are absent since held are
-    # inputs of the plant): outputs named like the held signals are the RTWS commands
-    in_sel = _names(inputs, list(model.external), in_names_all, "inputs")
-    default_out = [o for o in out_all if o not in model.measured]
-    out_sel = _names(outputs, default_out, out_all, "outputs")
-    iu = [in_names_all.index(nm) for nm in in_sel]
-    iy = [out_all.index(nm) for nm in out_sel]
-    states = list(model.continuous.state_labels) + [f"rtws_{s}" for s in Dsys.state_labels]
-    return ct.ss(Acl, Bcl[:, iu], Cc[iy], Dc[np.ix_(iy, iu)], dt=T, inputs=in_sel,
-                 outputs=out_sel, states=states, name=_sysname("chain", op.name))
+    zh = np.zeros((len(ih), len(ih)))
+    # closed-loop state [x; z]; inputs [uo (F_ts, external), d_h]; outputs: the plant's,
+    # then the RTWS commands (a held name appears twice: as an input, the additive
+    # disturbance; as an output, the command)
+    return _Lin(
+        _grid([[Phi + Gh @ S @ Uh_x, Gh @ S @ Uh_z], [Bd @ Cm, Ad]]),
+        _grid([[Go + Gh @ S @ Uh_o, Gh], [Bd @ Dmo, np.zeros((nz, len(ih)))]]),
+        _grid([[C + Dh @ S @ Uh_x, Dh @ S @ Uh_z], [Uh_x, Uh_z]]),
+        _grid([[D[:, other] + Dh @ S @ Uh_o, Dh], [Uh_o, zh]]),
+        [ins[i] for i in other] + list(model.held),
+        list(out_names) + list(model.held),
+        T,
+    )
+
+
+def _grid(rows: list[list[np.ndarray]]) -> np.ndarray:
+    """``numpy.block`` of a grid of 2-D blocks (the same copy, without its general
+    dispatch, which cost more than the products here)."""
+    heights = [r[0].shape[0] for r in rows]
+    widths = [b.shape[1] for b in rows[0]]
+    out = np.empty((sum(heights), sum(widths)))
+    i = 0
+    for r, h in zip(rows, heights, strict=True):
+        j = 0
+        for b, w in zip(r, widths, strict=True):
+            out[i : i + h, j : j + w] = b
+            j += w
+        i += h
+    return out
+
+
+def _state_matrix(chain: Chain, op: OperatingPoint, *, discrete: bool) -> np.ndarray:
+    """The state matrix of ``linearize(chain, op, discrete=discrete)`` alone (the batch
+    analysis's least-stable-pole check needs no named system)."""
+    model = chain.hybrid_model()
+    lin = _jacobian(chain, model, op, closed=True)
+    return _sampled_lin(model, lin).A if discrete else lin.A
+
+
+def _sampled(
+    model: HybridModel, op: OperatingPoint, lin: _Lin, inputs, outputs, cut_held: str | None = None
+) -> ct.StateSpace:
+    sl = _sampled_lin(model, lin, cut_held)
+    in_sel = _names(inputs, list(model.external), sl.ins, "inputs")
+    default_out = [o for o in sl.outs if o not in model.measured]
+    out_sel = _names(outputs, default_out, sl.outs, "outputs")
+    return _selected(sl, in_sel, out_sel, sl.dt, _sampled_states(model), op.name)
+
+
+def _selected(
+    lin: _Lin,
+    in_sel: list[str],
+    out_sel: list[str],
+    dt: float,
+    states: list[str],
+    point: str,
+) -> ct.StateSpace:
+    """The named inputs and outputs of a linearised chain, as linearize returns them."""
+    iu = [lin.ins.index(nm) for nm in in_sel]
+    iy = [lin.outs.index(nm) for nm in out_sel]
+    return ct.ss(
+        lin.A,
+        lin.B[:, iu],
+        lin.C[iy],
+        lin.D[np.ix_(iy, iu)],
+        dt=dt,
+        inputs=in_sel,
+        outputs=out_sel,
+        states=states,
+        name=_sysname("chain", point),
+    )
+
+
+def _sampled_states(model: HybridModel) -> list[str]:
+    """State names of the sampled-data model: the plant's, then the RTWS's."""
+    return list(model.continuous.state_labels) + [f"rtws_{s}" for s in model.discrete.state_labels]
 
 
 @with_single_threaded_blas
@@ -310,6 +402,38 @@ def loop_transfer(
     control.StateSpace
         SISO L, input and output named ``at``.
     """
+    L = _loop_matrices(chain, op, at, discrete)
+    return ct.ss(
+        L.A,
+        L.B,
+        L.C,
+        L.D,
+        dt=L.dt,
+        inputs=[at],
+        outputs=[at],
+        states=L.states if L.A.shape[0] else None,
+        name=_sysname("L", at),
+    )
+
+
+@dataclass(frozen=True)
+class _LoopMatrices:
+    """L = -T of :func:`loop_transfer` as matrices (``dt`` 0 in continuous time, as
+    python-control's; ``states``: the names ``loop_transfer`` gives them)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+    states: list[str]
+
+
+def _loop_matrices(
+    chain: Chain, op: OperatingPoint, at: str, discrete: bool | None
+) -> _LoopMatrices:
+    """What :func:`loop_transfer` returns, without building the named system (the batch
+    analysis takes the matrices as they are)."""
     model = chain.hybrid_model()
     sampled = model.discrete is not None
     held_name = "u_ffgd" if at == "F_sim" else at
@@ -320,15 +444,20 @@ def loop_transfer(
                     f"loop_transfer(at={at!r}, discrete=False): the sampled chain's loop at "
                     "an RTWS output is discrete; use discrete=True, or a continuous chain"
                 )
-            T = _sampled(model, op, _plant_jacobian(model, op), [held_name], [held_name],
-                         cut_held=held_name)
-            return _negate(T, at)
+            sl = _sampled_lin(model, _jacobian(chain, model, op, closed=False), cut_held=held_name)
+            iu, iy = sl.ins.index(held_name), sl.outs.index(held_name)
+            return _LoopMatrices(
+                sl.A,
+                sl.B[:, [iu]],
+                -sl.C[[iy]],
+                -sl.D[np.ix_([iy], [iu])],
+                sl.dt,
+                _sampled_states(model),
+            )
         if held_name == "u_ffgd":
             # continuous chain: open the loop at the saturation (plant input u_ffgd, RTWS
             # output u_ffgd_pre)
-            lin = _plant_jacobian(model, op)
-            T = _siso(lin, "u_ffgd", "u_ffgd_pre")
-            return _negate(T, at)
+            return _negated_siso(_jacobian(chain, model, op, closed=False), "u_ffgd", "u_ffgd_pre")
         at_cont = held_name  # u_rtws in the continuous chain: an internal signal
     else:
         at_cont = at
@@ -338,20 +467,21 @@ def loop_transfer(
             "sampled-data loop broken there is not time-invariant"
         )
     cmodel = chain.hybrid_model(cut=at_cont)
-    lin = _close_saturations(_plant_jacobian(cmodel, op), cmodel)
-    return _negate(_siso(lin, f"{at_cont}_in", at_cont), at)
+    return _negated_siso(_jacobian(chain, cmodel, op, closed=True), f"{at_cont}_in", at_cont)
 
 
-def _siso(lin: _Lin, inp: str, out: str) -> ct.StateSpace:
+def _negated_siso(lin: _Lin, inp: str, out: str) -> _LoopMatrices:
+    """-T from input ``inp`` to output ``out`` of a continuous plant (python-control's
+    default state names x[i])."""
     iu, iy = lin.ins.index(inp), lin.outs.index(out)
-    return ct.ss(lin.A, lin.B[:, [iu]], lin.C[[iy]], lin.D[np.ix_([iy], [iu])])
-
-
-def _negate(T: ct.StateSpace, name: str) -> ct.StateSpace:
-    """L = -T (negative-feedback convention), SISO, named."""
-    return ct.ss(T.A, T.B, -np.asarray(T.C), -np.asarray(T.D), dt=T.dt, inputs=[name],
-                 outputs=[name], states=list(T.state_labels) if T.nstates else None,
-                 name=_sysname("L", name))
+    return _LoopMatrices(
+        lin.A,
+        lin.B[:, [iu]],
+        -lin.C[[iy]],
+        -lin.D[np.ix_([iy], [iu])],
+        0,
+        [f"x[{i}]" for i in range(lin.A.shape[0])],
+    )
 
 
 def _sysname(prefix: str, label: str) -> str:
@@ -396,7 +526,7 @@ def user_port(chain: Chain, op: OperatingPoint) -> ct.StateSpace:
             "user_port: defined for the default FFGD block (states x_tgr, v_tgr with the user's "
             "spring); this chain's FFGD block was replaced"
         )
-    A = _close_saturations(_plant_jacobian(model, op), model).A
+    A = _jacobian(chain, model, op, closed=True).A
     states = list(model.continuous.state_labels)
     ix, iv = states.index("ffgd_x_tgr"), states.index("ffgd_v_tgr")
     A = A.copy()
@@ -408,5 +538,13 @@ def user_port(chain: Chain, op: OperatingPoint) -> ct.StateSpace:
     Bp[iv, 0] = 1.0 / p.ffgd.device_mass_kg
     Cp = np.zeros((1, A.shape[0]))
     Cp[0, iv] = 1.0
-    return ct.ss(A, Bp, Cp, np.zeros((1, 1)), inputs=["F_hand"], outputs=["v_tgr"],
-                 states=states, name=_sysname("port", op.name))
+    return ct.ss(
+        A,
+        Bp,
+        Cp,
+        np.zeros((1, 1)),
+        inputs=["F_hand"],
+        outputs=["v_tgr"],
+        states=states,
+        name=_sysname("port", op.name),
+    )

@@ -308,9 +308,7 @@ class OperatingPoint:
             "static_stiffness_margin": self.static_stiffness_margin,
             "inputs": dict(self.inputs),
             "state": dict(zip(self.state_labels, map(float, self.x), strict=True)),
-            "controller_state": dict(
-                zip(self.controller_labels, map(float, self.z), strict=True)
-            ),
+            "controller_state": dict(zip(self.controller_labels, map(float, self.z), strict=True)),
             "residual": self.residual,
         }
 
@@ -356,13 +354,21 @@ class _Reduction:
         return np.linalg.solve(self.A_cl, self.Bw_cl @ w)
 
     def g_lin(self, w: np.ndarray) -> float:
-        return float(-self.cg @ self.sol_w(w) + self.g0)
+        # memoised by w: the root searches evaluate input_at (hence g_lin and the slope) at
+        # one w thousands of times; the cached value is the one the solve gives
+        key = ("g_lin", w.dtype.str, w.shape, w.tobytes())
+        if key not in self.extra:
+            self.extra[key] = float(-self.cg @ self.sol_w(w) + self.g0)
+        return self.extra[key]
 
     def slope(self, j: int) -> float:
         """d g_lin / d w_j."""
-        e = np.zeros(len(self.names))
-        e[j] = 1.0
-        return float(-self.cg @ self.sol_w(e))
+        key = ("slope", j)
+        if key not in self.extra:
+            e = np.zeros(len(self.names))
+            e[j] = 1.0
+            self.extra[key] = float(-self.cg @ self.sol_w(e))
+        return self.extra[key]
 
     def residual(self, g: Any, w: np.ndarray, meniscus: bool) -> Any:
         return self.g_lin(w) + self.c_F * self.law.force(g, meniscus) - g
@@ -425,9 +431,29 @@ def _reduce(model: HybridModel, law: Any = None) -> _Reduction:
             "a positive finite value (a lever that pulls the tip back towards its base)"
         )
     return _Reduction(
-        model=model, law=model.tipsample if law is None else law, A_cl=A_cl, Bw_cl=Bw_cl,
-        Kdc=Kdc, sol_F=sol_F, c_F=c_F, cg=cg, g0=-model.surface_m,
+        model=model,
+        law=model.tipsample if law is None else law,
+        A_cl=A_cl,
+        Bw_cl=Bw_cl,
+        Kdc=Kdc,
+        sol_F=sol_F,
+        c_F=c_F,
+        cg=cg,
+        g0=-model.surface_m,
     )
+
+
+def _chain_reduction(chain: Chain, model: HybridModel) -> _Reduction:
+    """``_reduce(model)`` once per chain model: the named points of a chain share it (and
+    the root searches' memoised slopes in it)."""
+    cache = getattr(chain, "_reductions", None)
+    if cache is None:  # a chain-like object without the cache
+        return _reduce(model)
+    key = ("reduction", id(model))
+    hit = cache.get(key)
+    if hit is None or hit[0] is not model:
+        hit = cache[key] = (model, _reduce(model))
+    return hit[1]
 
 
 def _equilibrium_at(red: _Reduction, g: float, w: np.ndarray, meniscus: bool) -> Equilibrium:
@@ -468,8 +494,14 @@ def _equilibrium_at(red: _Reduction, g: float, w: np.ndarray, meniscus: bool) ->
             "reduction failed, the closed-loop matrix may be ill-conditioned"
         )
     return Equilibrium(
-        gap_m=float(g), x=x, z=z, uh=uh, force_n=F, meniscus=meniscus,
-        static_stiffness_margin=float(red.margin(g, meniscus)), residual=res,
+        gap_m=float(g),
+        x=x,
+        z=z,
+        uh=uh,
+        force_n=F,
+        meniscus=meniscus,
+        static_stiffness_margin=float(red.margin(g, meniscus)),
+        residual=res,
     )
 
 
@@ -503,10 +535,14 @@ def equilibria(
     lo, hi = gap_range_m
     a0 = model.params.tipsample.interatomic_distance_m
     # grid: linear in contact, geometric outside (the force law varies on the scale of D)
-    grid = np.unique(np.concatenate([
-        np.linspace(lo, a0, 4001),
-        a0 + np.geomspace(1e-15, max(hi - a0, 1e-12), 6001),
-    ]))
+    grid = np.unique(
+        np.concatenate(
+            [
+                np.linspace(lo, a0, 4001),
+                a0 + np.geomspace(1e-15, max(hi - a0, 1e-12), 6001),
+            ]
+        )
+    )
     vals = red.residual(grid, w, meniscus)
     roots = []
     for i in np.nonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) <= 0)[0]:
@@ -516,8 +552,15 @@ def equilibria(
             continue
         if vals[i + 1] == 0.0:
             continue
-        roots.append(brentq(lambda g: red.residual(g, w, meniscus), a, b, xtol=1e-20,
-                            rtol=4 * np.finfo(float).eps))
+        roots.append(
+            brentq(
+                lambda g: red.residual(g, w, meniscus),
+                a,
+                b,
+                xtol=1e-20,
+                rtol=4 * np.finfo(float).eps,
+            )
+        )
     return [_equilibrium_at(red, g, w, meniscus) for g in sorted(set(roots))]
 
 
@@ -527,21 +570,33 @@ def _law_folds(law: Any, k: float, meniscus: bool, lo: float, hi: float) -> list
     if hasattr(law, "fold_gaps"):
         return [g for g in law.fold_gaps(k, meniscus, lo, hi) if lo < g < hi]
     # generic law: bracket on a grid fine in log distance from both ends, refine by brentq
-    grid = np.unique(np.concatenate([
-        np.linspace(lo, hi, 20001),
-        lo + np.geomspace(1e-16, hi - lo, 20001),
-    ]))
+    grid = np.unique(
+        np.concatenate(
+            [
+                np.linspace(lo, hi, 20001),
+                lo + np.geomspace(1e-16, hi - lo, 20001),
+            ]
+        )
+    )
     grid = grid[(grid > lo) & (grid < hi)]
     h = k - np.asarray(law.stiffness(grid, meniscus), dtype=float)
     out = []
     for i in np.nonzero(np.sign(h[:-1]) * np.sign(h[1:]) < 0)[0]:
-        out.append(brentq(lambda g: k - float(law.stiffness(g, meniscus)), grid[i], grid[i + 1],
-                          xtol=1e-18, rtol=4 * np.finfo(float).eps))
+        out.append(
+            brentq(
+                lambda g: k - float(law.stiffness(g, meniscus)),
+                grid[i],
+                grid[i + 1],
+                xtol=1e-18,
+                rtol=4 * np.finfo(float).eps,
+            )
+        )
     return out
 
 
-def _validity(params: ChainParams, law: Any, meniscus: bool,
-              gap_range_m: tuple[float, float]) -> tuple[float, float, str, str] | None:
+def _validity(
+    params: ChainParams, law: Any, meniscus: bool, gap_range_m: tuple[float, float]
+) -> tuple[float, float, str, str] | None:
     """Gap interval where an equilibrium with this meniscus state is physical."""
     tp = params.tipsample
     lo, hi = gap_range_m
@@ -565,8 +620,12 @@ def _default_gap_range(params: ChainParams) -> tuple[float, float]:
 
 
 def _branches(
-    red: _Reduction, j: int, w: np.ndarray, values: np.ndarray,
-    gap_range_m: tuple[float, float], meniscus_states: Sequence[bool] = (False, True),
+    red: _Reduction,
+    j: int,
+    w: np.ndarray,
+    values: np.ndarray,
+    gap_range_m: tuple[float, float],
+    meniscus_states: Sequence[bool] = (False, True),
 ) -> tuple[list[EquilibriumBranch], list[Fold]]:
     params = red.model.params
     a0 = params.tipsample.interatomic_distance_m
@@ -579,8 +638,14 @@ def _branches(
         lo, hi, lo_cause, hi_cause = valid
         fg = _law_folds(red.law, k_eff, men, lo, hi)
         for g in fg:
-            folds.append(Fold(gap_m=float(g), input_value=float(red.input_at(g, j, w, men)),
-                              force_n=float(red.law.force(g, men)), meniscus=men))
+            folds.append(
+                Fold(
+                    gap_m=float(g),
+                    input_value=float(red.input_at(g, j, w, men)),
+                    force_n=float(red.law.force(g, men)),
+                    meniscus=men,
+                )
+            )
         edges = [lo, *fg, hi]
         causes = [lo_cause, *(["fold"] * len(fg)), hi_cause]
         for a, b, ca, cb in zip(edges[:-1], edges[1:], causes[:-1], causes[1:], strict=True):
@@ -589,21 +654,39 @@ def _branches(
             pa, pb = float(red.input_at(a, j, w, men)), float(red.input_at(b, j, w, men))
             plo, phi = min(pa, pb), max(pa, pb)
             sel = values[(values >= plo) & (values <= phi)]
-            gaps = np.array([
-                brentq(lambda g, v=v, men=men: red.input_at(g, j, w, men) - v, a, b,
-                       xtol=1e-18, rtol=4 * np.finfo(float).eps)
-                if not (v == pa or v == pb) else (a if v == pa else b)
-                for v in sel
-            ])
+            gaps = np.array(
+                [
+                    brentq(
+                        lambda g, v=v, men=men: red.input_at(g, j, w, men) - v,
+                        a,
+                        b,
+                        xtol=1e-18,
+                        rtol=4 * np.finfo(float).eps,
+                    )
+                    if not (v == pa or v == pb)
+                    else (a if v == pa else b)
+                    for v in sel
+                ]
+            )
             kind = "unstable" if not stable else ("contact" if a < a0 else "free")
-            branches.append(EquilibriumBranch(
-                kind=kind, meniscus=men, stable=stable, gap_range_m=(float(a), float(b)),
-                input_range=(plo, phi), end_causes=(ca, cb), input_values=sel,
-                gap_m=gaps, force_n=np.asarray(red.law.force(gaps, men), dtype=float)
-                if gaps.size else np.zeros(0),
-                stiffness_margin=np.asarray(red.margin(gaps, men), dtype=float)
-                if gaps.size else np.zeros(0),
-            ))
+            branches.append(
+                EquilibriumBranch(
+                    kind=kind,
+                    meniscus=men,
+                    stable=stable,
+                    gap_range_m=(float(a), float(b)),
+                    input_range=(plo, phi),
+                    end_causes=(ca, cb),
+                    input_values=sel,
+                    gap_m=gaps,
+                    force_n=np.asarray(red.law.force(gaps, men), dtype=float)
+                    if gaps.size
+                    else np.zeros(0),
+                    stiffness_margin=np.asarray(red.margin(gaps, men), dtype=float)
+                    if gaps.size
+                    else np.zeros(0),
+                )
+            )
     return branches, folds
 
 
@@ -647,17 +730,22 @@ def equilibrium_branches(
             "equilibrium_branches: piezo_positions must be finite positions in m"
         )
     red = _afm_reduction(p, force_law)
-    branches, folds = _branches(
-        red, 0, np.zeros(1), values, gap_range_m or _default_gap_range(p)
-    )
+    branches, folds = _branches(red, 0, np.zeros(1), values, gap_range_m or _default_gap_range(p))
     return EquilibriumBranches(
-        input_name="x_pie", compliance_m_per_n=red.c_F, branches=tuple(branches),
+        input_name="x_pie",
+        compliance_m_per_n=red.c_F,
+        branches=tuple(branches),
         folds=tuple(folds),
     )
 
 
-def _snap(red: _Reduction, j: int, w: np.ndarray, gap_range_m: tuple[float, float],
-          piezo_of: Callable[[float, bool], float]) -> SnapPoints:
+def _snap(
+    red: _Reduction,
+    j: int,
+    w: np.ndarray,
+    gap_range_m: tuple[float, float],
+    piezo_of: Callable[[float, bool], float],
+) -> SnapPoints:
     params = red.model.params
     tp = params.tipsample
     notes: list[str] = []
@@ -671,13 +759,16 @@ def _snap(red: _Reduction, j: int, w: np.ndarray, gap_range_m: tuple[float, floa
         if outer.end_causes[0] == "fold":
             snap_in = outer.gap_range_m[0]
         else:
-            notes.append(f"no snap-in: the free branch runs to the {outer.end_causes[0]} limit "
-                         f"at gap {outer.gap_range_m[0]:.4e} m")
+            notes.append(
+                f"no snap-in: the free branch runs to the {outer.end_causes[0]} limit "
+                f"at gap {outer.gap_range_m[0]:.4e} m"
+            )
     # withdrawal: the stable branch (with meniscus if any) holding the zero-load contact gap
     men_off = bool(capillary)
     try:
-        g_zero = float(red.law.zero_load_gap(men_off)) if hasattr(red.law, "zero_load_gap") \
-            else None
+        g_zero = (
+            float(red.law.zero_load_gap(men_off)) if hasattr(red.law, "zero_load_gap") else None
+        )
     except NanoctlValueError:
         g_zero = None
     snap_off, cause = None, None
@@ -739,8 +830,13 @@ def snap_points(
     """
     p = ChainParams.default() if params is None else params
     red = _afm_reduction(p, force_law)
-    return _snap(red, 0, np.zeros(1), gap_range_m or _default_gap_range(p),
-                 lambda g, men: float(red.input_at(g, 0, np.zeros(1), men)))
+    return _snap(
+        red,
+        0,
+        np.zeros(1),
+        gap_range_m or _default_gap_range(p),
+        lambda g, men: float(red.input_at(g, 0, np.zeros(1), men)),
+    )
 
 
 # ----------------------------------------------------------------------------- named points
@@ -810,7 +906,7 @@ def operating_point(
     model = chain.hybrid_model()
     if model.afm_only or "x_ref" not in model.external:
         raise NanoctlValueError("operating_point: needs the whole chain (an x_ref input)")
-    red = _reduce(model)
+    red = _chain_reduction(chain, model)
     p = chain.params
     tp = p.tipsample
     a0 = tp.interatomic_distance_m
@@ -854,8 +950,13 @@ def operating_point(
             g_end = snaps.snap_off_gap_m
             g_zero = float(red.law.zero_load_gap(men))
             target = -load_fraction * snaps.pull_off_force_n
-            g = brentq(lambda gg: float(red.law.force(gg, men)) - target, g_zero, g_end,
-                       xtol=1e-18, rtol=4 * np.finfo(float).eps)
+            g = brentq(
+                lambda gg: float(red.law.force(gg, men)) - target,
+                g_zero,
+                g_end,
+                xtol=1e-18,
+                rtol=4 * np.finfo(float).eps,
+            )
         if g is not None:
             x_ref = float(red.input_at(g, j, w, men))
             return _make_point(chain, red, label, g, x_ref, men, w, j)
@@ -881,17 +982,21 @@ def operating_point(
     found = [(b, float(b.gap_m[0])) for b in branches if b.input_values.size]
     if meniscus is None and capillary:
         # default meniscus: present in contact and on the stuck branch, absent when free
-        found = [(b, g) for b, g in found if b.meniscus == (b.kind == "contact")
-                 or b.kind == "unstable"]
+        found = [
+            (b, g) for b, g in found if b.meniscus == (b.kind == "contact") or b.kind == "unstable"
+        ]
     if branch is not None:
         on = [(b, g) for b, g in found if b.kind == branch]
         if not on:
             ends = [b for b in branches if b.kind == branch]
-            where = "; ".join(
-                f"meniscus {'on' if b.meniscus else 'off'}: x_ref in [{b.input_range[0]:.6e}, "
-                f"{b.input_range[1]:.6e}] m (ends by {b.end_causes[0]} / {b.end_causes[1]})"
-                for b in ends
-            ) or "no such branch"
+            where = (
+                "; ".join(
+                    f"meniscus {'on' if b.meniscus else 'off'}: x_ref in [{b.input_range[0]:.6e}, "
+                    f"{b.input_range[1]:.6e}] m (ends by {b.end_causes[0]} / {b.end_causes[1]})"
+                    for b in ends
+                )
+                or "no such branch"
+            )
             raise NanoctlValueError(
                 f"operating_point(x_ref={xr!r}, branch={branch!r}): no equilibrium on the "
                 f"{branch} branch there; it exists for {where}"
@@ -909,12 +1014,20 @@ def operating_point(
     if not found:
         raise NanoctlValueError(f"operating_point(x_ref={xr!r}): no equilibrium there")
     b, g = found[0]
-    return _make_point(chain, red, label or f"x_ref={xr:.6g}", g, xr, b.meniscus, w, j,
-                       kind=b.kind)
+    return _make_point(chain, red, label or f"x_ref={xr:.6g}", g, xr, b.meniscus, w, j, kind=b.kind)
 
 
-def _make_point(chain: Chain, red: _Reduction, name: str, g: float, x_ref: float,
-                meniscus: bool, w: np.ndarray, j: int, kind: str | None = None) -> OperatingPoint:
+def _make_point(
+    chain: Chain,
+    red: _Reduction,
+    name: str,
+    g: float,
+    x_ref: float,
+    meniscus: bool,
+    w: np.ndarray,
+    j: int,
+    kind: str | None = None,
+) -> OperatingPoint:
     model = red.model
     p = chain.params
     w = w.copy()
@@ -931,8 +1044,11 @@ def _make_point(chain: Chain, red: _Reduction, name: str, g: float, x_ref: float
                 f"operating point {name}: the FFGD would rest at {x_tgr:.4e} m, outside the "
                 f"stroke +-{p.ffgd.stroke_limit_m} m (x_ref = {x_ref:.4e} m)"
             )
-    u_rest = eq.uh[list(model.held).index("u_ffgd")] if "u_ffgd" in model.held else (
-        float(C[outs.index("u_ffgd_pre")] @ eq.x) if "u_ffgd_pre" in outs else 0.0)
+    u_rest = (
+        eq.uh[list(model.held).index("u_ffgd")]
+        if "u_ffgd" in model.held
+        else (float(C[outs.index("u_ffgd_pre")] @ eq.x) if "u_ffgd_pre" in outs else 0.0)
+    )
     if abs(u_rest) > p.ffgd.voltage_limit_v:
         raise NanoctlValueError(
             f"operating point {name}: the FFGD command would rest at {u_rest:.4g} V, beyond the "
@@ -940,14 +1056,26 @@ def _make_point(chain: Chain, red: _Reduction, name: str, g: float, x_ref: float
         )
     margin = eq.static_stiffness_margin
     if kind is None:
-        kind = "unstable" if margin <= 0 else (
-            "contact" if g < p.tipsample.interatomic_distance_m else "free")
+        kind = (
+            "unstable"
+            if margin <= 0
+            else ("contact" if g < p.tipsample.interatomic_distance_m else "free")
+        )
     piezo = float(C[outs.index("x_pie")] @ eq.x) if "x_pie" in outs else 0.0
     disc = model.discrete
     return OperatingPoint(
-        name=name, regime=_regime(p, g, margin), branch=kind, meniscus=bool(meniscus),
-        gap_m=float(g), force_n=eq.force_n, x_ref_m=float(x_ref), piezo_m=piezo,
-        static_stiffness_margin=float(margin), x=eq.x, z=eq.z, uh=eq.uh,
+        name=name,
+        regime=_regime(p, g, margin),
+        branch=kind,
+        meniscus=bool(meniscus),
+        gap_m=float(g),
+        force_n=eq.force_n,
+        x_ref_m=float(x_ref),
+        piezo_m=piezo,
+        static_stiffness_margin=float(margin),
+        x=eq.x,
+        z=eq.z,
+        uh=eq.uh,
         inputs=dict(zip(model.external, map(float, w), strict=True)),
         state_labels=tuple(P.state_labels),
         controller_labels=tuple(disc.state_labels) if disc is not None else (),

@@ -54,12 +54,12 @@ from scipy.linalg import matrix_balance
 
 from .._blas import with_single_threaded_blas
 from ..errors import NanoctlError, NanoctlValueError
-from ..linearize import linearize, loop_transfer
+from ..linearize import _loop_matrices, _state_matrix, linearize
 from ..models.chain import DirectChain
 from ..params import ChainParams
 from .chain import LoopAnalysis, _on_continuous, _port, _rtws_environment, analyze
 from .disk import _siso as _disk_siso
-from .lti import matrices
+from .lti import Realization
 from .margins import _margins_siso
 from .poles import damping_table
 from .sampled import sampled_passivity
@@ -176,7 +176,7 @@ def _loop(chain: Any, op: Any, key: tuple[str, str], want: Mapping[str, bool]) -
     """``LoopAnalysis.to_dict()`` of one loop, with the parts asked for (others None)."""
     at, form, discrete, description = _LOOPS[key]
     try:
-        R = matrices(loop_transfer(chain, op, at, discrete=discrete), "L")
+        R = _loop_realization(chain, op, at, discrete)
         m = (
             _margins_siso(R, stability=want["stability"], gain=want["gain"], phase=want["phase"])
             if want["margins"]
@@ -187,6 +187,21 @@ def _loop(chain: Any, op: Any, key: tuple[str, str], want: Mapping[str, bool]) -
     except NanoctlError as exc:
         la = LoopAnalysis(at, form, description, None, None, f"{type(exc).__name__}: {exc}")
     return _scalars(la)
+
+
+def _loop_realization(chain: Any, op: Any, at: str, discrete: bool | None) -> Realization:
+    """``matrices(loop_transfer(chain, op, at, discrete=discrete), "L")`` without the named
+    python-control system in between (same matrices, same check of their entries)."""
+    L = _loop_matrices(chain, op, at, discrete)
+    # copies, as matrices() makes them (the linearised plant behind them is shared; the
+    # analysis memo keys on the memory layout too)
+    mats = [np.array(M, dtype=float) for M in (L.A, L.B, L.C, L.D)]
+    for label, M in zip("ABCD", mats, strict=True):
+        if not np.all(np.isfinite(M)):
+            raise NanoctlValueError(
+                f"L: matrix {label} has NaN or infinite entries; expected finite numbers"
+            )
+    return Realization(*mats, L.dt or None)
 
 
 def _scalars(value: Any) -> Any:
@@ -257,8 +272,8 @@ def _start(params: ChainParams, wanted: Mapping[str, _Wanted], mats: list) -> _S
             op = chain.operating_point(name)
             op_c = _on_continuous(chain_c, op)
             if w.worst:
-                Ad = np.asarray(linearize(chain, op, discrete=True).A, dtype=float)
-                Ac = np.asarray(linearize(chain_c, op_c).A, dtype=float)
+                Ad = _state_matrix(chain, op, discrete=True)
+                Ac = _state_matrix(chain_c, op_c, discrete=False)
                 slots = {}
                 for form, A, dt in (
                     ("sampled", Ad, chain.sample_period_s),

@@ -24,6 +24,8 @@ Two realisations of the same system:
 
 from __future__ import annotations
 
+from typing import Any
+
 import control
 import numpy as np
 
@@ -44,7 +46,11 @@ def _check(p: object, where: str) -> CantileverParams:
 
 
 def _build(
-    p: CantileverParams, bm: np.ndarray, states: list[str], inputs: list[str]
+    p: CantileverParams,
+    bm: np.ndarray,
+    states: list[str],
+    inputs: list[str],
+    make: Any = control.ss,
 ) -> control.StateSpace:
     """Shared A, C, D of both realisations (x_pie is input 0): F_can = k (x_tip - x_pie)."""
     k, m, b = p.stiffness_n_per_m, p.mass_kg, p.damping_n_s_per_m
@@ -52,7 +58,7 @@ def _build(
     c = np.array([[k, 0.0], [1.0, 0.0]])
     d = np.zeros((2, len(inputs)))
     d[0, 0] = -k
-    return control.ss(
+    return make(
         a, bm, c, d, states=states, inputs=inputs, outputs=list(_OUTPUTS), name="cantilever"
     )
 
@@ -90,10 +96,16 @@ def cantilever_ss(p: CantileverParams) -> control.StateSpace:
     x_tip/F_ts = 1/(m s^2 + b s + k), F_can/x_pie = -k m s^2/(m s^2 + b s + k),
     F_can/F_ts = k/(m s^2 + b s + k).
     """
+    return _cantilever_ss(control.ss, p)
+
+
+def _cantilever_ss(make: Any, p: CantileverParams) -> Any:
+    """:func:`cantilever_ss` made by ``make`` (``control.ss``, or the matrix stand-in of
+    :class:`nanoctl.models.chain.DirectChain`)."""
     p = _check(p, "cantilever_ss")
     k, m, b = p.stiffness_n_per_m, p.mass_kg, p.damping_n_s_per_m
     bm = np.array([[b / m, 0.0], [k / m - (b / m) ** 2, 1.0 / m]])
-    return _build(p, bm, ["x_tip", "z_tip"], ["x_pie", "F_ts"])
+    return _build(p, bm, ["x_tip", "z_tip"], ["x_pie", "F_ts"], make)
 
 
 def cantilever_physical_ss(p: CantileverParams) -> control.StateSpace:

@@ -60,12 +60,96 @@ def gain_block(
     name: str, inputs: list[str], outputs: list[str], D: np.ndarray, dt: float | None = None
 ) -> ct.StateSpace:
     """A static gain y = D u as a zero-state ``StateSpace`` with named signals."""
+    return _gain_block(ct.ss, name, inputs, outputs, D, dt)
+
+
+def _gain_block(
+    make: Any,
+    name: str,
+    inputs: list[str],
+    outputs: list[str],
+    D: np.ndarray,
+    dt: float | None = None,
+) -> Any:
+    """:func:`gain_block` built by ``make`` (``control.ss`` or :class:`_Sys`)."""
     D = np.atleast_2d(np.asarray(D, dtype=float))
     n_u, n_y = len(inputs), len(outputs)
-    return ct.ss(
-        np.zeros((0, 0)), np.zeros((0, n_u)), np.zeros((n_y, 0)), D,
-        inputs=inputs, outputs=outputs, name=name, dt=dt if dt is not None else None,
+    return make(
+        np.zeros((0, 0)),
+        np.zeros((0, n_u)),
+        np.zeros((n_y, 0)),
+        D,
+        inputs=inputs,
+        outputs=outputs,
+        name=name,
+        dt=dt if dt is not None else None,
     )
+
+
+class _Sys:
+    """A linear system as its matrices and signal names: the attributes of
+    ``control.StateSpace`` that the chain, the operating points and the linearisation read,
+    without python-control's construction (about 40 us of checks and name processing per
+    system, which was most of the model building of a batch sample). What
+    :class:`DirectChain` joins its blocks into; :meth:`to_statespace` gives the real one.
+    Treat the matrices as read-only."""
+
+    __slots__ = ("A", "B", "C", "D", "dt", "input_labels", "name", "output_labels", "state_labels")
+
+    def __init__(
+        self,
+        A: Any,
+        B: Any,
+        C: Any,
+        D: Any,
+        *,
+        inputs: Sequence[str],
+        outputs: Sequence[str],
+        states: Sequence[str] | None = None,
+        name: str,
+        dt: float | None = 0,
+    ) -> None:
+        # copies, as control.ss makes them
+        self.A, self.B, self.C, self.D = (np.array(M, dtype=float) for M in (A, B, C, D))
+        self.input_labels = list(inputs)
+        self.output_labels = list(outputs)
+        self.state_labels = (
+            list(states) if states is not None else [f"x[{i}]" for i in range(len(self.A))]
+        )
+        self.name = name
+        self.dt = dt
+
+    @property
+    def nstates(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def ninputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def noutputs(self) -> int:
+        return self.C.shape[0]
+
+    def isdtime(self, strict: bool = False) -> bool:
+        """As ``control.StateSpace.isdtime``: dt None is either time base unless strict."""
+        if self.dt is None:
+            return not strict
+        return bool(self.dt > 0)
+
+    def to_statespace(self) -> ct.StateSpace:
+        """The same system as a ``control.StateSpace``."""
+        return ct.ss(
+            self.A,
+            self.B,
+            self.C,
+            self.D,
+            inputs=self.input_labels,
+            outputs=self.output_labels,
+            states=self.state_labels or None,
+            name=self.name,
+            dt=self.dt,
+        )
 
 
 @dataclass(frozen=True)
@@ -120,8 +204,21 @@ class HybridModel:
 
 
 _SIGNALS = (
-    "x_tip", "x_pie", "x_me", "F_can", "F_sim", "F_tgr", "x_tgr", "x_user", "x_ref", "v_ref",
-    "u_ffgd", "u_rtws", "F_evm", "v_tgr", "i_coil",
+    "x_tip",
+    "x_pie",
+    "x_me",
+    "F_can",
+    "F_sim",
+    "F_tgr",
+    "x_tgr",
+    "x_user",
+    "x_ref",
+    "v_ref",
+    "u_ffgd",
+    "u_rtws",
+    "F_evm",
+    "v_tgr",
+    "i_coil",
 )
 
 
@@ -145,6 +242,8 @@ class Chain:
     #: how blocks are joined (``control.interconnect``; :class:`DirectChain` forms the
     #: matrices directly)
     _connect = staticmethod(ct.interconnect)
+    #: how the chain's own systems (gains, renamed and extended blocks) are made
+    _make = staticmethod(ct.ss)
 
     def __init__(
         self,
@@ -163,6 +262,9 @@ class Chain:
         self.rtws_mode = rtws
         self.tipsample = TipSample(self.params.tipsample)
         self._hybrid_cache: dict[str, HybridModel] = {}
+        #: operating-point reductions and linearised plants of the cached hybrid models
+        #: (nanoctl.operating, nanoctl.linearize), keyed by the id of what they derive from
+        self._reductions: dict[tuple[Any, ...], Any] = {}
         self._blocks = self._default_blocks()
         #: names of the blocks replaced by user-supplied systems
         self.replaced_blocks: frozenset[str] = frozenset((replace or {}).keys())
@@ -206,46 +308,72 @@ class Chain:
         s_r = self.rtws_volts_per_newton
         blocks: dict[str, ct.StateSpace] = {
             "ffgd": _expose_states(
-                _ffgd.ffgd_ss(p.ffgd, p.user), {"v_tgr": "v_tgr", "i_coil": "i_coil"}
+                self._make,
+                _ffgd._ffgd_ss(self._make, p.ffgd, p.user),
+                {"v_tgr": "v_tgr", "i_coil": "i_coil"},
             ),
-            "evm": _expose_states(_evm.evm_ss(p.evm), {"v_vel": "v_vel"}),
-            "piezo": gain_block("piezo", ["v_me"], ["x_pie", "x_me"], [[g_p], [g_p]]),
-            "cantilever": _cantilever.cantilever_ss(p.cantilever),
-            "afm_sensor": gain_block(
+            "evm": _expose_states(self._make, _evm._evm_ss(self._make, p.evm), {"v_vel": "v_vel"}),
+            "piezo": self._gain("piezo", ["v_me"], ["x_pie", "x_me"], [[g_p], [g_p]]),
+            "cantilever": _cantilever._cantilever_ss(self._make, p.cantilever),
+            "afm_sensor": self._gain(
                 "afm_sensor", ["F_can"], ["u_afm"], [[p.evm.afm_force_sensitivity_v_per_n]]
             ),
         }
         # The RTWS and its converters: sensor volts -> macro positions -> spring -> volts.
         if self.rtws_mode == "sampled":
-            core = _rtws.rtws_ss(p.rtws)
+            core = _rtws._rtws_ss(self._make, p.rtws)
             dt = T
-            pos_in = gain_block(
-                "rtws_adc", ["y_lvdt", "v_me"], ["x_1", "x_2"],
-                [[1.0 / c_lvd, 0.0], [0.0, ax * g_p]], dt=dt,
+            pos_in = self._gain(
+                "rtws_adc",
+                ["y_lvdt", "v_me"],
+                ["x_1", "x_2"],
+                [[1.0 / c_lvd, 0.0], [0.0, ax * g_p]],
+                dt=dt,
             )
         else:
-            core = _rtws.rtws_continuous_ss(p.rtws)
+            core = _rtws._rtws_continuous_ss(self._make, p.rtws)
             dt = None
             # velocities for the continuous damper: FFGD velocity (macro m/s) and the EVM
             # velocity stage (v_me' = v_vel / (R_ab C_b) volts per second)
             rab_cb = p.evm.r_ab_ohm * p.evm.c_b_f
-            pos_in = gain_block(
-                "rtws_adc", ["y_lvdt", "v_me", "v_tgr", "v_vel"], ["x_1", "x_2", "v_1", "v_2"],
+            pos_in = self._gain(
+                "rtws_adc",
+                ["y_lvdt", "v_me", "v_tgr", "v_vel"],
+                ["x_1", "x_2", "v_1", "v_2"],
                 np.diag([1.0 / c_lvd, ax * g_p, 1.0, ax * g_p / rab_cb]),
             )
-        out = gain_block(
-            "rtws_dac", ["F_1", "F_2"], ["u_ffgd", "u_rtws"],
-            [[1.0 / f_per_v, 0.0], [0.0, s_r / af]], dt=dt,
+        out = self._gain(
+            "rtws_dac",
+            ["F_1", "F_2"],
+            ["u_ffgd", "u_rtws"],
+            [[1.0 / f_per_v, 0.0], [0.0, s_r / af]],
+            dt=dt,
         )
-        core = ct.ss(core.A, core.B, core.C, core.D, inputs=list(core.input_labels),
-                     outputs=list(core.output_labels), states=list(core.state_labels),
-                     name="rtws_core", dt=core.dt)
+        core = self._make(
+            core.A,
+            core.B,
+            core.C,
+            core.D,
+            inputs=list(core.input_labels),
+            outputs=list(core.output_labels),
+            states=list(core.state_labels),
+            name="rtws_core",
+            dt=core.dt,
+        )
         blocks["rtws"] = self._connect(
-            [pos_in, core, out], inplist=list(pos_in.input_labels),
-            outlist=["u_ffgd", "u_rtws"], inputs=list(pos_in.input_labels),
-            outputs=["u_ffgd", "u_rtws"], name="rtws",
+            [pos_in, core, out],
+            inplist=list(pos_in.input_labels),
+            outlist=["u_ffgd", "u_rtws"],
+            inputs=list(pos_in.input_labels),
+            outputs=["u_ffgd", "u_rtws"],
+            name="rtws",
         )
         return blocks
+
+    def _gain(
+        self, name: str, inputs: list[str], outputs: list[str], D: Any, dt: float | None = None
+    ) -> Any:
+        return _gain_block(self._make, name, inputs, outputs, D, dt)
 
     @property
     def blocks(self) -> dict[str, ct.StateSpace]:
@@ -258,10 +386,10 @@ class Chain:
         f_per_v = p.ffgd.force_per_volt_n_per_v
         s_r = self.rtws_volts_per_newton
         return [
-            gain_block("sig_user", ["x_tgr"], ["x_user"], [[1.0]]),
-            gain_block("sig_fsim", ["u_ffgd"], ["F_sim"], [[f_per_v]]),
-            gain_block("sig_fevm", ["u_rtws"], ["F_evm"], [[1.0 / s_r]]),
-            gain_block("sig_gap", ["x_tip"], ["gap_raw"], [[1.0]]),
+            self._gain("sig_user", ["x_tgr"], ["x_user"], [[1.0]]),
+            self._gain("sig_fsim", ["u_ffgd"], ["F_sim"], [[f_per_v]]),
+            self._gain("sig_fevm", ["u_rtws"], ["F_evm"], [[1.0 / s_r]]),
+            self._gain("sig_gap", ["x_tip"], ["gap_raw"], [[1.0]]),
         ]
 
     # ---------------------------------------------------------------- hybrid model
@@ -294,8 +422,9 @@ class Chain:
                 produced = {o for b in disc for o in b.output_labels}
                 d_in = [i for b in disc for i in b.input_labels if i not in produced]
                 d_out = [o for b in disc for o in b.output_labels]
-                disc_sys = self._connect(disc, inplist=d_in, outlist=d_out, inputs=d_in,
-                                         outputs=d_out, name="controller")
+                disc_sys = self._connect(
+                    disc, inplist=d_in, outlist=d_out, inputs=d_in, outputs=d_out, name="controller"
+                )
             measured = tuple(disc_sys.input_labels)
             held = tuple(disc_sys.output_labels)
             saturations: tuple[tuple[str, str, float, float], ...] = ()
@@ -314,15 +443,21 @@ class Chain:
                     f"hybrid_model(cut={cut!r}): expected a signal produced and read by "
                     "continuous blocks (e.g. 'F_can', 'u_afm', 'x_pie')"
                 )
-            plant_blocks = [_rename_input(b, cut, f"{cut}_in")
-                            if any(b is r for r in readers) else b for b in plant_blocks]
+            plant_blocks = [
+                _rename_input(self._make, b, cut, f"{cut}_in")
+                if any(b is r for r in readers)
+                else b
+                for b in plant_blocks
+            ]
             inplist.append(f"{cut}_in")
         sat_in: list[str] = []
         if saturations:
             # Break the continuous RTWS output at the voltage limit: plant sees u_ffgd as an
             # input; the RTWS's u_ffgd output is renamed u_ffgd_pre.
             plant_blocks = [
-                _rename_output(b, "u_ffgd", "u_ffgd_pre") if "u_ffgd" in b.output_labels else b
+                _rename_output(self._make, b, "u_ffgd", "u_ffgd_pre")
+                if "u_ffgd" in b.output_labels
+                else b
                 for b in plant_blocks
             ]
             inplist.append("u_ffgd")
@@ -331,8 +466,13 @@ class Chain:
         signals = tuple(s for s in _SIGNALS if s not in (*held, *external, "u_ffgd"))
         outlist = ["gap_raw", *measured, *sat_in, *signals]
         plant = self._connect(
-            plant_blocks, inplist=inplist, outlist=outlist, name="plant",
-            inputs=inplist, outputs=outlist, check_unused=False,
+            plant_blocks,
+            inplist=inplist,
+            outlist=outlist,
+            name="plant",
+            inputs=inplist,
+            outputs=outlist,
+            check_unused=False,
         )
         return HybridModel(
             continuous=plant,
@@ -397,10 +537,18 @@ class Chain:
         meniscus : bool
             Meniscus present (True) or absent.
         """
-        chain = self if self.rtws_mode == "continuous" else Chain(
-            self.params, rtws="continuous",
-            replace={k: v for k, v in self._blocks.items()
-                     if k != "rtws" and not v.isdtime(strict=True)},
+        chain = (
+            self
+            if self.rtws_mode == "continuous"
+            else Chain(
+                self.params,
+                rtws="continuous",
+                replace={
+                    k: v.to_statespace() if isinstance(v, _Sys) else v
+                    for k, v in self._blocks.items()
+                    if k != "rtws" and not v.isdtime(strict=True)
+                },
+            )
         )
         model = chain.hybrid_model()
         P = model.continuous
@@ -439,25 +587,49 @@ class Chain:
             return np.concatenate([[gap], C[sig] @ x + D[sig] @ full])
 
         return ct.nlsys(
-            updfcn, outfcn, inputs=list(model.external), outputs=["gap", *model.signals],
-            states=list(P.state_labels), name="nanomanipulator_chain",
+            updfcn,
+            outfcn,
+            inputs=list(model.external),
+            outputs=["gap", *model.signals],
+            states=list(P.state_labels),
+            name="nanomanipulator_chain",
         )
 
     def afm_model(self) -> HybridModel:
         """The AFM alone: the cantilever on a prescribed piezo position (external ``x_pie``)."""
         p = self.params
         cant = self._blocks["cantilever"]
-        blocks = [cant, gain_block("sig_gap", ["x_tip"], ["gap_raw"], [[1.0]]),
-                  gain_block("sig_me", ["x_pie"], ["x_me"], [[1.0]])]
+        blocks = [
+            cant,
+            gain_block("sig_gap", ["x_tip"], ["gap_raw"], [[1.0]]),
+            gain_block("sig_me", ["x_pie"], ["x_me"], [[1.0]]),
+        ]
         inplist = ["F_ts", "x_pie"]
         outlist = ["gap_raw", "x_tip", "F_can", "x_me"]
-        plant = ct.interconnect(blocks, inplist=inplist, outlist=outlist, inputs=inplist,
-                                outputs=outlist, name="afm", check_unused=False)
+        plant = ct.interconnect(
+            blocks,
+            inplist=inplist,
+            outlist=outlist,
+            inputs=inplist,
+            outputs=outlist,
+            name="afm",
+            check_unused=False,
+        )
         return HybridModel(
-            continuous=plant, discrete=None, held=(), measured=(), external=("x_pie",),
-            signals=("x_tip", "F_can", "x_me"), held_limits={}, measured_limits={},
-            saturations=(), state_scale=_state_scale(plant.state_labels, p),
-            tipsample=self.tipsample, surface_m=p.surface_position_m, afm_only=True, params=p,
+            continuous=plant,
+            discrete=None,
+            held=(),
+            measured=(),
+            external=("x_pie",),
+            signals=("x_tip", "F_can", "x_me"),
+            held_limits={},
+            measured_limits={},
+            saturations=(),
+            state_scale=_state_scale(plant.state_labels, p),
+            tipsample=self.tipsample,
+            surface_m=p.surface_position_m,
+            afm_only=True,
+            params=p,
         )
 
 
@@ -470,7 +642,10 @@ class DirectChain(Chain):
     which is why :func:`nanoctl.analyze` keeps the plain :class:`Chain`. Used by the batch
     analysis of sweeps (:mod:`nanoctl.analysis.batch`)."""
 
-    _connect = staticmethod(lambda syslist, **kw: lti_interconnect(syslist, **kw))
+    _connect = staticmethod(lambda syslist, **kw: _interconnect(_Sys, syslist, **kw))
+    # its own systems, and so its hybrid models, are matrix stand-ins (no python-control
+    # construction); the blocks' own constructors still return control.StateSpace
+    _make = _Sys
 
 
 def lti_interconnect(
@@ -511,6 +686,31 @@ def lti_interconnect(
         Two blocks producing one signal, an output or input name that no block has, or
         an algebraic loop that cannot be solved.
     """
+    return _interconnect(
+        ct.ss,
+        syslist,
+        inplist=inplist,
+        outlist=outlist,
+        name=name,
+        inputs=inputs,
+        outputs=outputs,
+        check_unused=check_unused,
+    )
+
+
+def _interconnect(
+    make: Any,
+    syslist: Sequence[Any],
+    *,
+    inplist: Sequence[str],
+    outlist: Sequence[str],
+    name: str,
+    inputs: Sequence[str] | None = None,
+    outputs: Sequence[str] | None = None,
+    check_unused: bool = False,
+) -> Any:
+    """:func:`lti_interconnect` with the result made by ``make`` (``control.ss`` or
+    :class:`_Sys`)."""
     del check_unused
     if (inputs is not None and list(inputs) != list(inplist)) or (
         outputs is not None and list(outputs) != list(outlist)
@@ -564,7 +764,7 @@ def lti_interconnect(
     sel = [where[o] for o in outlist]
     dts = [s.dt for s in syslist if s.dt is not None]
     dt = next((t for t in dts if t), dts[0] if dts else None)
-    return ct.ss(
+    return make(
         Ac,
         Bc,
         My[sel],
@@ -577,20 +777,39 @@ def lti_interconnect(
     )
 
 
-def _rename_input(sys: ct.StateSpace, old: str, new: str) -> ct.StateSpace:
+def _rename_input(make: Any, sys: ct.StateSpace, old: str, new: str) -> ct.StateSpace:
     ins = [new if i == old else i for i in sys.input_labels]
-    return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=ins, outputs=list(sys.output_labels),
-                 states=list(sys.state_labels), name=sys.name, dt=sys.dt)
+    return make(
+        sys.A,
+        sys.B,
+        sys.C,
+        sys.D,
+        inputs=ins,
+        outputs=list(sys.output_labels),
+        states=list(sys.state_labels),
+        name=sys.name,
+        dt=sys.dt,
+    )
 
 
-def _rename_output(sys: ct.StateSpace, old: str, new: str) -> ct.StateSpace:
+def _rename_output(make: Any, sys: ct.StateSpace, old: str, new: str) -> ct.StateSpace:
     outs = [new if o == old else o for o in sys.output_labels]
-    return ct.ss(sys.A, sys.B, sys.C, sys.D, inputs=list(sys.input_labels), outputs=outs,
-                 states=list(sys.state_labels), name=sys.name, dt=sys.dt)
+    return make(
+        sys.A,
+        sys.B,
+        sys.C,
+        sys.D,
+        inputs=list(sys.input_labels),
+        outputs=outs,
+        states=list(sys.state_labels),
+        name=sys.name,
+        dt=sys.dt,
+    )
 
 
-def _expose_states(sys: ct.StateSpace, names: Mapping[str, str]) -> ct.StateSpace:
-    """Copy of ``sys`` with extra outputs equal to some of its states (state -> signal)."""
+def _expose_states(make: Any, sys: ct.StateSpace, names: Mapping[str, str]) -> ct.StateSpace:
+    """Copy of ``sys`` (made by ``make``) with extra outputs equal to some of its states
+    (state -> signal)."""
     labels = list(sys.state_labels)
     rows, outs = [], []
     for state, signal in names.items():
@@ -604,17 +823,32 @@ def _expose_states(sys: ct.StateSpace, names: Mapping[str, str]) -> ct.StateSpac
         outs.append(signal)
     C = np.vstack([sys.C, *rows])
     D = np.vstack([sys.D, np.zeros((len(rows), sys.ninputs))])
-    return ct.ss(sys.A, sys.B, C, D, inputs=list(sys.input_labels),
-                 outputs=[*sys.output_labels, *outs], states=labels, name=sys.name, dt=sys.dt)
+    return make(
+        sys.A,
+        sys.B,
+        C,
+        D,
+        inputs=list(sys.input_labels),
+        outputs=[*sys.output_labels, *outs],
+        states=labels,
+        name=sys.name,
+        dt=sys.dt,
+    )
 
 
 def _state_scale(labels: list[str], p: ChainParams) -> np.ndarray:
     """Typical magnitudes of the plant states (for error control), by state name."""
     omega = 2.0 * np.pi * p.cantilever.resonance_hz
     table = {
-        "x_tip": 1e-9, "z_tip": 1e-9 * omega, "v_tip": 1e-9 * omega,
-        "x_tgr": 1e-3, "v_tgr": 1e-3, "i_coil": 1.0,
-        "v_pos": 1e-1, "v_vel": 1e-1, "v_afm": 1e-1,
+        "x_tip": 1e-9,
+        "z_tip": 1e-9 * omega,
+        "v_tip": 1e-9 * omega,
+        "x_tgr": 1e-3,
+        "v_tgr": 1e-3,
+        "i_coil": 1.0,
+        "v_pos": 1e-1,
+        "v_vel": 1e-1,
+        "v_afm": 1e-1,
     }
     out = np.ones(len(labels))
     for i, lab in enumerate(labels):

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import control
 import numpy as np
@@ -59,11 +60,16 @@ def _circuit(p: EVMParams) -> tuple[float, float, float, float, float]:
 
 
 def _build(
-    a: np.ndarray, b: np.ndarray, states: list[str], inputs: list[str], output: str
+    a: np.ndarray,
+    b: np.ndarray,
+    states: list[str],
+    inputs: list[str],
+    output: str,
+    make: Any = control.ss,
 ) -> control.StateSpace:
     """Both forms: the output is the first state, no feedthrough."""
     c = np.array([[1.0, 0.0, 0.0]])
-    return control.ss(
+    return make(
         a, b, c, np.zeros((1, 3)), states=states, inputs=inputs, outputs=[output], name="evm"
     )
 
@@ -95,11 +101,17 @@ def evm_ss(p: EVMParams) -> control.StateSpace:
     NanoctlValueError
         If ``p`` is not an EVMParams.
     """
+    return _evm_ss(control.ss, p)
+
+
+def _evm_ss(make: Any, p: EVMParams) -> Any:
+    """:func:`evm_ss` made by ``make`` (``control.ss``, or the matrix stand-in of
+    :class:`nanoctl.models.chain.DirectChain`)."""
     p = _check(p, "evm_ss")
     g1, g3, tau_b, tau_a, tau_f = _circuit(p)
     a = np.array([[0.0, 1.0 / tau_b, 0.0], [0.0, -1.0 / tau_a, g3], [0.0, 0.0, -1.0 / tau_f]])
     b = np.array([[0.0, 0.0, 0.0], [g1, 0.0, g3], [0.0, p.g_ad624 / tau_f, 0.0]])
-    return _build(a, b, ["v_pos", "v_vel", "v_afm"], ["u_rtws", "u_afm", "u_aux"], "v_me")
+    return _build(a, b, ["v_pos", "v_vel", "v_afm"], ["u_rtws", "u_afm", "u_aux"], "v_me", make)
 
 
 @dataclass(frozen=True)

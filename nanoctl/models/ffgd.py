@@ -22,6 +22,8 @@ R_tot = G_amp R_reo + R + R_mreo (the two C_tgr terms cancel).
 
 from __future__ import annotations
 
+from typing import Any
+
 import control
 import numpy as np
 
@@ -69,6 +71,12 @@ def ffgd_ss(ffgd: FFGDParams, user: UserParams) -> control.StateSpace:
     Static gains: F_tgr/u_ffgd = C_tgr G_amp / R_tot (``FFGDParams.force_per_volt_n_per_v``,
     2 N/V with the defaults, so +-5 V gives +-10 N) and x_tgr/u_ffgd = that / k_us.
     """
+    return _ffgd_ss(control.ss, ffgd, user)
+
+
+def _ffgd_ss(make: Any, ffgd: FFGDParams, user: UserParams) -> Any:
+    """:func:`ffgd_ss` made by ``make`` (``control.ss``, or the matrix stand-in of
+    :class:`nanoctl.models.chain.DirectChain`)."""
     if not isinstance(ffgd, FFGDParams):
         raise NanoctlValueError(
             f"ffgd_ss: ffgd = {ffgd!r} is a {type(ffgd).__name__}; expected FFGDParams"
@@ -103,7 +111,7 @@ def ffgd_ss(ffgd: FFGDParams, user: UserParams) -> control.StateSpace:
             [0.0, 0.0, c_tgr],
         ]
     )
-    return control.ss(
+    return make(
         a,
         b,
         c,

@@ -16,6 +16,8 @@ is the ideal continuous coupling for the continuous-RTWS comparison mode.
 
 from __future__ import annotations
 
+from typing import Any
+
 import control
 import numpy as np
 
@@ -71,6 +73,12 @@ def rtws_ss(p: RTWSParams) -> control.StateSpace:
     NanoctlValueError
         If ``p`` is not an RTWSParams.
     """
+    return _rtws_ss(control.ss, p)
+
+
+def _rtws_ss(make: Any, p: RTWSParams) -> Any:
+    """:func:`rtws_ss` made by ``make`` (``control.ss``, or the matrix stand-in of
+    :class:`nanoctl.models.chain.DirectChain`)."""
     p = _check(p, "rtws_ss")
     dt = 1.0 / p.sample_rate_hz
     k, b, n_delay = p.coupling_stiffness_n_per_m, p.coupling_damping_n_s_per_m, p.delay_samples
@@ -89,7 +97,7 @@ def rtws_ss(p: RTWSParams) -> control.StateSpace:
             row_c[lag - 1] += coeff
     c = np.vstack([row_c, 0.0 - row_c]).reshape(2, n_lag)  # 0.0 - x: no -0.0 entries
     d = np.vstack([row_d, 0.0 - row_d])
-    return control.ss(
+    return make(
         a,
         bm,
         c,
@@ -136,6 +144,12 @@ def rtws_continuous_ss(p: RTWSParams, pade_order: int = 0) -> control.StateSpace
         If ``p`` is not an RTWSParams or ``pade_order`` is not an integer in
         0..MAX_PADE_ORDER.
     """
+    return _rtws_continuous_ss(control.ss, p, pade_order)
+
+
+def _rtws_continuous_ss(make: Any, p: RTWSParams, pade_order: int = 0) -> Any:
+    """:func:`rtws_continuous_ss` made by ``make`` (``control.ss``, or the matrix stand-in of
+    :class:`nanoctl.models.chain.DirectChain`)."""
     p = _check(p, "rtws_continuous_ss")
     if isinstance(pade_order, bool) or not isinstance(pade_order, int | np.integer):
         raise NanoctlValueError(
@@ -160,7 +174,7 @@ def rtws_continuous_ss(p: RTWSParams, pade_order: int = 0) -> control.StateSpace
         bm = (b1 / tau) @ row
         c = sign @ c1
         d = sign @ (d1 * row)
-    return control.ss(
+    return make(
         a,
         bm,
         c,

@@ -389,6 +389,66 @@ def _terms_loop(gaps, men, p, out):  # pragma: no cover - compiled
             out[j, i] = t[j]
 
 
+# the two splits g = P + Q (P non-decreasing, Q non-increasing) that TipSample searches:
+# k - dF/dD for the folds, F for the zero-load gap
+_SPLIT_FOLD, _SPLIT_ZERO = 0, 1
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _split(kind, k, gap, men, p):  # pragma: no cover - compiled
+    """(P, Q) of one split at one gap (the same sums, in the same order, as the vectorised
+    ``parts`` of :meth:`TipSample.fold_gaps` and :meth:`TipSample.zero_load_gap`)."""
+    t = _terms(gap, men, p)
+    if kind == _SPLIT_FOLD:
+        return k - ((t[1] + t[5]) + t[7]), -t[3]
+    return (t[0] + t[4]) + t[6], t[2]
+
+
+@njit(cache=True, error_model="numpy")
+def _bisect_cells(kind, k, men, p, nodes, P, Q, w_min):  # pragma: no cover - compiled
+    """The cells of :func:`_bracket_sign_changes` on one piece, compiled: the bisection
+    down to ``w_min`` runs some 50 levels of one or two cells each, where numpy's per-call
+    cost was most of the time. Each cell's fate depends on its end values only, so the depth-
+    first order here finds the same cells; returns (a, b, g(a), g(b)) rows."""
+    cap = nodes.shape[0] + 256
+    stack = np.empty((cap, 6))
+    sp = 0
+    for i in range(nodes.shape[0] - 2, -1, -1):
+        stack[sp, 0], stack[sp, 1] = nodes[i], nodes[i + 1]
+        stack[sp, 2], stack[sp, 3], stack[sp, 4], stack[sp, 5] = P[i], Q[i], P[i + 1], Q[i + 1]
+        sp += 1
+    out = np.empty((16, 4))
+    n_out = 0
+    while sp > 0:
+        sp -= 1
+        a, b = stack[sp, 0], stack[sp, 1]
+        pa, qa, pb, qb = stack[sp, 2], stack[sp, 3], stack[sp, 4], stack[sp, 5]
+        ga, gb = pa + qa, pb + qb
+        if pa + qb > 0.0 or pb + qa <= 0.0:
+            continue  # no root, and no sign change, in [a, b]
+        if pa == pb or qa == qb or b - a <= w_min:
+            if (ga > 0.0) != (gb > 0.0):
+                if n_out == out.shape[0]:
+                    grown = np.empty((2 * n_out, 4))
+                    grown[:n_out] = out
+                    out = grown
+                out[n_out, 0], out[n_out, 1], out[n_out, 2], out[n_out, 3] = a, b, ga, gb
+                n_out += 1
+            continue
+        if sp + 2 > stack.shape[0]:
+            grown = np.empty((2 * stack.shape[0], 6))
+            grown[:sp] = stack[:sp]
+            stack = grown
+        m = 0.5 * (a + b)
+        pm, qm = _split(kind, k, m, men, p)
+        stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = m, b, pm, qm
+        stack[sp, 4], stack[sp, 5] = pb, qb
+        stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2] = a, m, pa
+        stack[sp + 1, 3], stack[sp + 1, 4], stack[sp + 1, 5] = qa, pm, qm
+        sp += 2
+    return out[:n_out]
+
+
 @njit(cache=True, error_model="numpy")
 def _meniscus_loop(gaps, men, p, out):  # pragma: no cover - compiled
     for i in range(gaps.shape[0]):
@@ -556,7 +616,11 @@ def _pack(params: TipSampleParams) -> np.ndarray:
 
 
 def _bracket_sign_changes(
-    parts: Any, pieces: list[tuple[float, float]], w_min: float, n_init: int = 64
+    parts: Any,
+    pieces: list[tuple[float, float]],
+    w_min: float,
+    n_init: int = 64,
+    split: tuple[int, float, bool, np.ndarray] | None = None,
 ) -> list[tuple[float, float, float, float]]:
     """Cells [a, b] (with g(a), g(b)) where g = P + Q changes sign (g > 0 versus g <= 0).
 
@@ -565,6 +629,9 @@ def _bracket_sign_changes(
     [P(a) + Q(b), P(b) + Q(a)]: a cell whose bound excludes 0 holds no root, a cell on which P or
     Q is constant is monotone (at most one root). Other cells are bisected down to ``w_min``;
     only a pair of roots closer than ``w_min`` (a tangency) can be missed.
+
+    ``split = (kind, k, meniscus, packed)``: ``parts`` is that split of the force terms
+    (:func:`_split`); the bisection then runs compiled (:func:`_bisect_cells`), same cells.
     """
     out: list[tuple[float, float, float, float]] = []
     for lo, hi in pieces:
@@ -576,6 +643,11 @@ def _bracket_sign_changes(
             nodes = np.linspace(lo, hi, n_init + 1)
         nodes[0], nodes[-1] = lo, hi
         P, Q = parts(nodes)
+        if split is not None:
+            kind, k, men, packed = split
+            found = _bisect_cells(kind, k, men, packed, nodes, P, Q, w_min)
+            out.extend((a, b, ga, gb) for a, b, ga, gb in found)
+            continue
         cells = [(nodes[i], nodes[i + 1], P[i], Q[i], P[i + 1], Q[i + 1]) for i in range(n_init)]
         while cells:
             todo = []
@@ -679,6 +751,9 @@ class TipSample:
 
     params: TipSampleParams = field(default_factory=TipSampleParams)
     _p: np.ndarray = field(init=False, repr=False, compare=False)
+    # fold and zero-load gaps already located, by their arguments: the named operating
+    # points of one chain ask for the same ones several times (contact, adhesion limit)
+    _found: dict[tuple[Any, ...], Any] = field(init=False, repr=False, compare=False)
 
     def __init__(self, params: TipSampleParams | None = None) -> None:
         params = TipSampleParams() if params is None else params
@@ -686,6 +761,7 @@ class TipSample:
             raise NanoctlValueError(f"TipSample: params = {params!r}: expected a TipSampleParams")
         object.__setattr__(self, "params", params)
         object.__setattr__(self, "_p", _pack(params))
+        object.__setattr__(self, "_found", {})
 
     # -- evaluation ------------------------------------------------------------------------
 
@@ -883,6 +959,9 @@ class TipSample:
         men = _scalar_meniscus(meniscus, "fold_gaps")
         k = float(spring_constant)
         lo, hi = self._bounds(gap_min_m, gap_max_m)
+        key = ("fold", k, men, lo, hi)
+        if key in self._found:
+            return self._found[key]
         p = self._p
 
         def parts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -893,12 +972,20 @@ class TipSample:
         def g(x: float) -> float:
             return k - force_kernel(x, men, p)[1]
 
-        return tuple(r for r, _ in self._roots(parts, g, self._pieces(lo, hi)))
+        split = (_SPLIT_FOLD, k, men, p)
+        found = tuple(r for r, _ in self._roots(parts, g, self._pieces(lo, hi), split))
+        self._found[key] = found
+        return found
 
     @staticmethod
-    def _roots(parts: Any, g: Any, pieces: list[tuple[float, float]]) -> list[tuple[float, bool]]:
+    def _roots(
+        parts: Any,
+        g: Any,
+        pieces: list[tuple[float, float]],
+        split: tuple[int, float, bool, np.ndarray] | None = None,
+    ) -> list[tuple[float, bool]]:
         """Sign changes of g on the pieces and across their joints: (root, g > 0 below)."""
-        cells = _bracket_sign_changes(parts, pieces, w_min=1e-16)
+        cells = _bracket_sign_changes(parts, pieces, w_min=1e-16, split=split)
         for (_l0, r0), (l1, _r1) in itertools.pairwise(pieces):
             ga, gb = g(r0), g(l1)
             if (ga > 0.0) != (gb > 0.0):
@@ -931,6 +1018,8 @@ class TipSample:
             No zero-load gap (e.g. contact repulsion disabled).
         """
         men = _scalar_meniscus(meniscus, "zero_load_gap")
+        if ("zero", men) in self._found:
+            return self._found[("zero", men)]
         a0 = self.params.interatomic_distance_m
         lo, _ = self._default_bounds()
         hi = a0 if self._p[IDX_CONTACT_MODEL] == CONTACT_JKR else 2.0 * a0
@@ -946,11 +1035,13 @@ class TipSample:
         def g(x: float) -> float:
             return force_kernel(x, men, p)[0]
 
-        roots = [r for r, above in self._roots(parts, g, [(lo, hi)]) if above]
+        split = (_SPLIT_ZERO, 0.0, men, p)
+        roots = [r for r, above in self._roots(parts, g, [(lo, hi)], split) if above]
         if not roots:
             raise NanoctlValueError(
                 f"TipSample.zero_load_gap: no zero-load gap (repulsive-to-attractive zero of F) in "
                 f"[{lo:.3e}, {hi:.3e}] m (meniscus={men}); expected contact repulsion "
                 "(contact_enabled = true)"
             )
+        self._found[("zero", men)] = roots[-1]
         return roots[-1]
