@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nanoctl.analysis import _scalar
 from nanoctl.analysis._freqmap import continuous_view
 from nanoctl.analysis._levelset import (
     candidate_frequencies,
@@ -33,10 +34,28 @@ def min_hermitian_eigenvalue(R: Realization) -> tuple[float, float]:
     Qx = np.zeros((A.shape[0], A.shape[0]))
     Sx = 0.5 * C.T
 
-    def f(w: np.ndarray) -> np.ndarray:
-        G = ev(1j * np.asarray(w, dtype=float))
-        H = 0.5 * (G + np.conj(np.swapaxes(G, 1, 2)))
-        return -np.linalg.eigvalsh(H)[:, 0]
+    local_max = None
+    if m == 1:
+        # SISO: He G = Re G (no eigensolver per point), and the peak's bounded polish
+        # compiled (analysis._scalar; a linear solve per point instead of the modal sum)
+        a_, b_, c_ = (np.ascontiguousarray(X, dtype=float) for X in (A, B[:, 0], C[0]))
+        d_ = float(D[0, 0])
+
+        def f(w: np.ndarray) -> np.ndarray:
+            return -ev(1j * np.asarray(w, dtype=float))[:, 0, 0].real
+
+        def local_max(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
+            x, fx, flag = _scalar.fminbound(
+                _scalar.REAL, a_, b_, c_, d_, 1.0, -1.0, lo, hi, xatol, 500
+            )
+            return (float(x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
+
+    else:
+
+        def f(w: np.ndarray) -> np.ndarray:
+            G = ev(1j * np.asarray(w, dtype=float))
+            H = 0.5 * (G + np.conj(np.swapaxes(G, 1, 2)))
+            return -np.linalg.eigvalsh(H)[:, 0]
 
     def crossings(level: float) -> np.ndarray:
         Rx = 0.5 * (D + D.T) + level * np.eye(m)
@@ -44,6 +63,12 @@ def min_hermitian_eigenvalue(R: Realization) -> tuple[float, float]:
 
     f_inf = -float(np.linalg.eigvalsh(0.5 * (D + D.T))[0])
     value, w = maximize_over_frequency(
-        f, crossings, candidate_frequencies(A), f_inf, rtol=1e-10, atol=1e-13
+        f,
+        crossings,
+        candidate_frequencies(A),
+        f_inf,
+        rtol=1e-10,
+        atol=1e-13,
+        local_max=local_max,
     )
     return -value, float(view.to_rad_s(w))

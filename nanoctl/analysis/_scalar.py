@@ -15,7 +15,8 @@ z = j w / w0 (continuous, ``dt <= 0``) or z = exp(j w dt) (discrete):
 
 - ``GAIN`` (0): log |L(z)| (a gain crossover where it is 0);
 - ``PHASE`` (1): Im L(z) / |L(z)| (a phase crossover where it is 0);
-- ``NEG_ABS`` (2): -|L(z)| (minimised: the peak of the gain).
+- ``NEG_ABS`` (2): -|L(z)| (minimised: the peak of the gain);
+- ``REAL`` (3): Re L(z) (minimised: the passivity bound min Re G).
 
 A singular (z I - A) gives an infinite response (as the callers' ``numpy.linalg.solve``
 error did); a zero response gives NaN for ``PHASE`` (the callers skipped it).
@@ -30,6 +31,7 @@ __all__ = [
     "GAIN",
     "NEG_ABS",
     "PHASE",
+    "REAL",
     "brentq",
     "fminbound",
     "refine_root",
@@ -38,7 +40,7 @@ __all__ = [
     "values",
 ]
 
-GAIN, PHASE, NEG_ABS = 0, 1, 2
+GAIN, PHASE, NEG_ABS, REAL = 0, 1, 2, 3
 
 _SQRT_EPS = float(np.sqrt(2.2e-16))  # as in scipy's _minimize_scalar_bounded
 _GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))
@@ -86,6 +88,8 @@ def value(
         return np.log(a)
     if kind == PHASE:
         return v.imag / a if a > 0.0 else np.nan
+    if kind == REAL:
+        return v.real
     return -a
 
 
