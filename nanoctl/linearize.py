@@ -75,11 +75,10 @@ class _Lin:
     ins: list[str]
     outs: list[str]
     dt: float = 0.0
-    #: its zero-order-hold discretisations by (period, state scale): a batch analysis
-    #: linearises all its samples before their loops, which outlives the small _zoh cache
-    discretised: dict[bytes, tuple[np.ndarray, np.ndarray]] = field(
-        default_factory=dict, compare=False, repr=False
-    )
+    #: its sampled-data pieces (zero-order hold, see _sampling) by (period, state scale):
+    #: a batch analysis linearises all its samples before their loops, which outlives
+    #: the small _zoh cache
+    discretised: dict[bytes, _Sampling] = field(default_factory=dict, compare=False, repr=False)
 
 
 def _plant_jacobian(model: HybridModel, op: OperatingPoint) -> _Lin:
@@ -264,50 +263,112 @@ def linearize(
     return _sampled(model, op, lin, inputs, outputs)
 
 
+@dataclass(frozen=True)
+class _Sampling:
+    """What every sampled-data model of one linearised plant starts from: the plant
+    discretised by zero-order hold over the RTWS period and the RTWS matrices, with the
+    slots of the held, measured and other signals."""
+
+    T: float
+    Phi: np.ndarray
+    Gam: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Cd: np.ndarray
+    Dd: np.ndarray
+    ih: list[int]
+    im: list[int]
+    other: list[int]
+    Cm: np.ndarray  # measured rows of C
+
+
+def _sampling(model: HybridModel, lin: _Lin) -> _Sampling:
+    """:class:`_Sampling` of ``lin``, kept on it (the pole check and the loops of one
+    operating point discretise the same plant)."""
+    Dsys = model.discrete
+    T = float(Dsys.dt)
+    scale = np.asarray(model.state_scale, dtype=float)
+    key = np.float64(T).tobytes() + scale.tobytes()
+    hit = lin.discretised.get(key)
+    if hit is not None:
+        return hit
+    ins, out_names = lin.ins, lin.outs
+    ih = [ins.index(h) for h in model.held]
+    im = [out_names.index(m) for m in model.measured]
+    if np.any(lin.D[im][:, ih] != 0.0):
+        raise NanoctlValueError(
+            "linearize: a measured signal depends directly on a held RTWS output (algebraic "
+            "loop through the sampler)"
+        )
+    Phi, Gam = _zoh(lin.A, lin.B, T, scale)
+    Ad, Bd, Cd, Dd = (np.asarray(M, dtype=float) for M in (Dsys.A, Dsys.B, Dsys.C, Dsys.D))
+    other = [i for i in range(len(ins)) if i not in ih]
+    out = _Sampling(T, Phi, Gam, Ad, Bd, Cd, Dd, ih, im, other, lin.C[im])
+    lin.discretised[key] = out
+    return out
+
+
+def _closed_state_matrix(s: _Sampling, S: np.ndarray) -> np.ndarray:
+    """State matrix of the sampled-data loop, state ``[x; z]``, the RTWS commands reaching
+    the plant through the selection S."""
+    Gh = s.Gam[:, s.ih]
+    return _grid([[s.Phi + Gh @ S @ (s.Dd @ s.Cm), Gh @ S @ s.Cd], [s.Bd @ s.Cm, s.Ad]])
+
+
 def _sampled_lin(model: HybridModel, lin: _Lin, cut_held: str | None = None) -> _Lin:
     """The plant ``lin`` discretised by zero-order hold and joined with the RTWS: the exact
     sampled-data model, every input and output (state ``[plant; RTWS]``; inputs: the
     plant's non-held inputs, then the held ones as additive disturbances; outputs: the
     plant's, then the RTWS commands). With ``cut_held``, that RTWS output does not reach
     the plant (its input slot stays)."""
-    A, B, C, D, ins, out_names = lin.A, lin.B, lin.C, lin.D, lin.ins, lin.outs
-    Dsys = model.discrete
-    T = float(Dsys.dt)
-    Ad, Bd, Cd, Dd = (np.asarray(M, dtype=float) for M in (Dsys.A, Dsys.B, Dsys.C, Dsys.D))
-    nz = Ad.shape[0]
-    ih = [ins.index(h) for h in model.held]
-    im = [out_names.index(m) for m in model.measured]
-    other = [i for i in range(len(ins)) if i not in ih]
-    if np.any(D[im][:, ih] != 0.0):
-        raise NanoctlValueError(
-            "linearize: a measured signal depends directly on a held RTWS output (algebraic "
-            "loop through the sampler)"
-        )
-    scale = np.asarray(model.state_scale, dtype=float)
-    key = np.float64(T).tobytes() + scale.tobytes()
-    if key not in lin.discretised:
-        lin.discretised[key] = _zoh(A, B, T, scale)
-    Phi, Gam = lin.discretised[key]
-    Cm, Dmo = C[im], D[im][:, other]
+    s = _sampling(model, lin)
+    C, D, ih, other = lin.C, lin.D, s.ih, s.other
+    nz = s.Ad.shape[0]
+    Dmo = D[s.im][:, other]
     # RTWS output u_h = Cd z + Dd (Cm x + Dmo uo); the plant receives S u_h + d_h
-    S = np.eye(len(ih))
-    if cut_held is not None:
-        S[model.held.index(cut_held), model.held.index(cut_held)] = 0.0
-    Uh_x, Uh_z, Uh_o = Dd @ Cm, Cd, Dd @ Dmo
-    Gh, Go = Gam[:, ih], Gam[:, other]
+    S = _held_selection(model, cut_held)
+    Uh_x, Uh_z, Uh_o = s.Dd @ s.Cm, s.Cd, s.Dd @ Dmo
+    Gh, Go = s.Gam[:, ih], s.Gam[:, other]
     Dh = D[:, ih]
     zh = np.zeros((len(ih), len(ih)))
     # closed-loop state [x; z]; inputs [uo (F_ts, external), d_h]; outputs: the plant's,
     # then the RTWS commands (a held name appears twice: as an input, the additive
     # disturbance; as an output, the command)
     return _Lin(
-        _grid([[Phi + Gh @ S @ Uh_x, Gh @ S @ Uh_z], [Bd @ Cm, Ad]]),
-        _grid([[Go + Gh @ S @ Uh_o, Gh], [Bd @ Dmo, np.zeros((nz, len(ih)))]]),
+        _closed_state_matrix(s, S),
+        _grid([[Go + Gh @ S @ Uh_o, Gh], [s.Bd @ Dmo, np.zeros((nz, len(ih)))]]),
         _grid([[C + Dh @ S @ Uh_x, Dh @ S @ Uh_z], [Uh_x, Uh_z]]),
         _grid([[D[:, other] + Dh @ S @ Uh_o, Dh], [Uh_o, zh]]),
-        [ins[i] for i in other] + list(model.held),
-        list(out_names) + list(model.held),
-        T,
+        [lin.ins[i] for i in other] + list(model.held),
+        list(lin.outs) + list(model.held),
+        s.T,
+    )
+
+
+def _held_selection(model: HybridModel, cut_held: str | None) -> np.ndarray:
+    """Which RTWS commands reach the plant: all, or all but ``cut_held``."""
+    S = np.eye(len(model.held))
+    if cut_held is not None:
+        S[model.held.index(cut_held), model.held.index(cut_held)] = 0.0
+    return S
+
+
+def _held_loop(model: HybridModel, lin: _Lin, held_name: str) -> _LoopMatrices:
+    """L = -T, T from the disturbance on the held ``held_name`` to its RTWS command with
+    that command cut: ``_sampled_lin(model, lin, cut_held=held_name)`` at that input and
+    output (the same entries), without forming the blocks no loop reads."""
+    s = _sampling(model, lin)
+    k = model.held.index(held_name)
+    nz = s.Ad.shape[0]
+    B = np.concatenate([s.Gam[:, s.ih][:, [k]], np.zeros((nz, 1))])
+    C = np.concatenate([(s.Dd @ s.Cm)[[k]], s.Cd[[k]]], axis=1)
+    return _LoopMatrices(
+        _closed_state_matrix(s, _held_selection(model, held_name)),
+        B,
+        -C,
+        -np.zeros((1, 1)),
+        s.T,
+        _sampled_states(model),
     )
 
 
@@ -332,7 +393,9 @@ def _state_matrix(chain: Chain, op: OperatingPoint, *, discrete: bool) -> np.nda
     analysis's least-stable-pole check needs no named system)."""
     model = chain.hybrid_model()
     lin = _jacobian(chain, model, op, closed=True)
-    return _sampled_lin(model, lin).A if discrete else lin.A
+    if not discrete:
+        return lin.A
+    return _closed_state_matrix(_sampling(model, lin), _held_selection(model, None))
 
 
 def _sampled(
@@ -444,16 +507,7 @@ def _loop_matrices(
                     f"loop_transfer(at={at!r}, discrete=False): the sampled chain's loop at "
                     "an RTWS output is discrete; use discrete=True, or a continuous chain"
                 )
-            sl = _sampled_lin(model, _jacobian(chain, model, op, closed=False), cut_held=held_name)
-            iu, iy = sl.ins.index(held_name), sl.outs.index(held_name)
-            return _LoopMatrices(
-                sl.A,
-                sl.B[:, [iu]],
-                -sl.C[[iy]],
-                -sl.D[np.ix_([iy], [iu])],
-                sl.dt,
-                _sampled_states(model),
-            )
+            return _held_loop(model, _jacobian(chain, model, op, closed=False), held_name)
         if held_name == "u_ffgd":
             # continuous chain: open the loop at the saturation (plant input u_ffgd, RTWS
             # output u_ffgd_pre)
@@ -519,8 +573,10 @@ def user_port(chain: Chain, op: OperatingPoint) -> ct.StateSpace:
     ffgd = chain.blocks["ffgd"]
     m = p.ffgd.device_mass_kg + p.user.hand_mass_kg
     k_us, b_us = p.user.stiffness_n_per_m, p.user.damping_n_s_per_m
-    if list(ffgd.state_labels)[:2] != ["x_tgr", "v_tgr"] or not np.isclose(
-        np.asarray(ffgd.A)[1, 0], -k_us / m, rtol=1e-12
+    a10, want = float(np.asarray(ffgd.A)[1, 0]), -k_us / m
+    # numpy.isclose(a10, want, rtol=1e-12) written out (numpy's costs 15 us per port)
+    if list(ffgd.state_labels)[:2] != ["x_tgr", "v_tgr"] or not (
+        a10 == want or abs(a10 - want) <= 1e-8 + 1e-12 * abs(want)
     ):
         raise NanoctlValueError(
             "user_port: defined for the default FFGD block (states x_tgr, v_tgr with the user's "

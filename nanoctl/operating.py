@@ -375,6 +375,11 @@ class _Reduction:
 
     def input_at(self, g: Any, j: int, w: np.ndarray, meniscus: bool) -> Any:
         """Value of input j that makes gap g an equilibrium (other inputs from w)."""
+        return self.input_of(j, w, meniscus)(g)
+
+    def input_of(self, j: int, w: np.ndarray, meniscus: bool) -> Callable[[Any], Any]:
+        """:meth:`input_at` as a function of the gap alone, its constants taken once (the
+        root searches evaluate it some fifty times per root)."""
         w0 = w.copy()
         w0[j] = 0.0
         s = self.slope(j)
@@ -383,7 +388,12 @@ class _Reduction:
                 f"the gap does not depend on the input {self.names[j]!r} at rest (no static "
                 "coupling from it to the tip); no equilibrium can be placed by it"
             )
-        return (g - self.c_F * self.law.force(g, meniscus) - self.g_lin(w0)) / s
+        c_F, force, g_w0 = self.c_F, self.law.force, self.g_lin(w0)
+
+        def value(g: Any) -> Any:
+            return (g - c_F * force(g, meniscus) - g_w0) / s
+
+        return value
 
     def margin(self, g: Any, meniscus: bool) -> Any:
         return 1.0 - self.c_F * self.law.stiffness(g, meniscus)
@@ -651,13 +661,14 @@ def _branches(
         for a, b, ca, cb in zip(edges[:-1], edges[1:], causes[:-1], causes[1:], strict=True):
             mid = 0.5 * (a + b)
             stable = bool(red.margin(mid, men) > 0)
-            pa, pb = float(red.input_at(a, j, w, men)), float(red.input_at(b, j, w, men))
+            input_of = red.input_of(j, w, men)
+            pa, pb = float(input_of(a)), float(input_of(b))
             plo, phi = min(pa, pb), max(pa, pb)
             sel = values[(values >= plo) & (values <= phi)]
             gaps = np.array(
                 [
                     brentq(
-                        lambda g, v=v, men=men: red.input_at(g, j, w, men) - v,
+                        lambda g, v=v, f=input_of: f(g) - v,
                         a,
                         b,
                         xtol=1e-18,

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.linalg import matrix_balance
+from scipy.linalg.lapack import dgebal
 
 from .._blas import with_single_threaded_blas
 from ..errors import NanoctlError, NanoctlValueError
@@ -226,9 +226,19 @@ def _scalars(value: Any) -> Any:
 
 
 def _balanced(A: np.ndarray) -> np.ndarray:
-    """A balanced as :func:`nanoctl.analysis.poles.damping_table` balances it."""
+    """A balanced as :func:`nanoctl.analysis.poles.damping_table` balances it: LAPACK's
+    dgebal (scaling only), which is what ``matrix_balance(A, permute=False)`` returns as
+    its matrix, called directly (scipy's wrapper also builds the permutation and scaling
+    it returns, most of its 50 us here)."""
     A = np.asarray(A, dtype=float)
-    return matrix_balance(A, permute=False, separate=True)[0] if A.size else A
+    if not A.size:
+        return A
+    if not np.isfinite(A).all():
+        raise ValueError("array must not contain infs or NaNs")  # as matrix_balance
+    B, _lo, _hi, _scale, info = dgebal(A, scale=1, permute=0, overwrite_a=0)
+    if info < 0:  # pragma: no cover - a valid square matrix
+        raise ValueError(f"dgebal: illegal value in argument {-info}")
+    return B
 
 
 def _stacked_worst(mats: list[tuple[np.ndarray, float | None]]) -> list[float]:
@@ -265,7 +275,7 @@ class _Sample:
 
 def _start(params: ChainParams, wanted: Mapping[str, _Wanted], mats: list) -> _Sample:
     chain = DirectChain(params)
-    chain_c = DirectChain(params, rtws="continuous")
+    chain_c = chain._twin("continuous")
     s = _Sample(chain, chain_c, {}, [])
     for name, w in wanted.items():
         try:

@@ -300,12 +300,7 @@ class Chain:
 
     def _default_blocks(self) -> dict[str, ct.StateSpace]:
         p = self.params
-        T = self.sample_period_s
-        ax, af = p.scale.position_scale, p.scale.force_scale
-        c_lvd = p.ffgd.position_sensor_gain_v_per_m
         g_p = p.evm.piezo_gain_m_per_v
-        f_per_v = p.ffgd.force_per_volt_n_per_v
-        s_r = self.rtws_volts_per_newton
         blocks: dict[str, ct.StateSpace] = {
             "ffgd": _expose_states(
                 self._make,
@@ -319,7 +314,19 @@ class Chain:
                 "afm_sensor", ["F_can"], ["u_afm"], [[p.evm.afm_force_sensitivity_v_per_n]]
             ),
         }
-        # The RTWS and its converters: sensor volts -> macro positions -> spring -> volts.
+        blocks["rtws"] = self._rtws_block()
+        return blocks
+
+    def _rtws_block(self) -> ct.StateSpace:
+        """The RTWS and its converters, in this chain's RTWS mode: sensor volts -> macro
+        positions -> spring -> volts."""
+        p = self.params
+        T = self.sample_period_s
+        ax, af = p.scale.position_scale, p.scale.force_scale
+        c_lvd = p.ffgd.position_sensor_gain_v_per_m
+        g_p = p.evm.piezo_gain_m_per_v
+        f_per_v = p.ffgd.force_per_volt_n_per_v
+        s_r = self.rtws_volts_per_newton
         if self.rtws_mode == "sampled":
             core = _rtws._rtws_ss(self._make, p.rtws)
             dt = T
@@ -360,7 +367,7 @@ class Chain:
             name="rtws_core",
             dt=core.dt,
         )
-        blocks["rtws"] = self._connect(
+        return self._connect(
             [pos_in, core, out],
             inplist=list(pos_in.input_labels),
             outlist=["u_ffgd", "u_rtws"],
@@ -368,7 +375,26 @@ class Chain:
             outputs=["u_ffgd", "u_rtws"],
             name="rtws",
         )
-        return blocks
+
+    def _twin(self, rtws: str) -> Chain:
+        """This chain with its RTWS in mode ``rtws``, the other blocks (and the tip-sample
+        law) shared: what ``type(self)(self.params, rtws=rtws)`` builds, without building
+        the blocks that do not depend on the RTWS mode again (the batch analysis needs
+        both forms of every parameter set). Chains with replaced blocks are refused."""
+        if self.replaced_blocks:
+            raise NanoctlValueError("Chain._twin: not for chains with replaced blocks")
+        if rtws not in ("sampled", "continuous"):
+            raise NanoctlValueError(f"Chain(rtws={rtws!r}): expected 'sampled' or 'continuous'")
+        twin = object.__new__(type(self))
+        twin.params = self.params
+        twin.rtws_mode = rtws
+        twin.tipsample = self.tipsample
+        twin._hybrid_cache = {}
+        twin._reductions = {}
+        twin.replaced_blocks = frozenset()
+        twin._blocks = dict(self._blocks)
+        twin._blocks["rtws"] = twin._rtws_block()
+        return twin
 
     def _gain(
         self, name: str, inputs: list[str], outputs: list[str], D: Any, dt: float | None = None
