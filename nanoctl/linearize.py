@@ -81,6 +81,11 @@ class _Lin:
     discretised: dict[bytes, _Sampling] = field(default_factory=dict, compare=False, repr=False)
 
 
+def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.outer`` of two vectors (the same product, without its wrapper's cost)."""
+    return a[:, None] * b[None, :]
+
+
 def _plant_jacobian(model: HybridModel, op: OperatingPoint) -> _Lin:
     """The plant with the tip force linearised; the F_ts input becomes an additive force on
     the tip, and the force itself is appended as the output ``F_ts``."""
@@ -95,10 +100,10 @@ def _plant_jacobian(model: HybridModel, op: OperatingPoint) -> _Lin:
     iF = ins.index("F_ts")
     Kx, Ku = _force_rows(model, op)
     bF, dF = B[:, iF].copy(), D[:, iF].copy()
-    A += np.outer(bF, Kx)
-    B += np.outer(bF, Ku)
-    C += np.outer(dF, Kx)
-    D += np.outer(dF, Ku)
+    A += _outer(bF, Kx)
+    B += _outer(bF, Ku)
+    C += _outer(dF, Kx)
+    D += _outer(dF, Ku)
     # the force itself as an output row: F = Kx x + Ku u + F_inj
     Fd = Ku.copy()
     Fd[iF] = 1.0
@@ -132,7 +137,7 @@ def _close(A, B, C, D, iu: int, iy: int, gain: float):
     D = D.copy()
     B[:, iu] = 0.0
     D[:, iu] = 0.0
-    return A + np.outer(bu, rx), B + np.outer(bu, ru), C + np.outer(du, rx), D + np.outer(du, ru)
+    return A + _outer(bu, rx), B + _outer(bu, ru), C + _outer(du, rx), D + _outer(du, ru)
 
 
 # linearised plants kept per chain (see _jacobian); a chain linearised at many points keeps

@@ -197,7 +197,7 @@ def _loop_realization(chain: Any, op: Any, at: str, discrete: bool | None) -> Re
     # analysis memo keys on the memory layout too)
     mats = [np.array(M, dtype=float) for M in (L.A, L.B, L.C, L.D)]
     for label, M in zip("ABCD", mats, strict=True):
-        if not np.all(np.isfinite(M)):
+        if not np.isfinite(M).all():
             raise NanoctlValueError(
                 f"L: matrix {label} has NaN or infinite entries; expected finite numbers"
             )

@@ -262,8 +262,9 @@ class Chain:
         self.rtws_mode = rtws
         self.tipsample = TipSample(self.params.tipsample)
         self._hybrid_cache: dict[str, HybridModel] = {}
-        #: operating-point reductions and linearised plants of the cached hybrid models
-        #: (nanoctl.operating, nanoctl.linearize), keyed by the id of what they derive from
+        #: what is derived from the cached hybrid models: operating-point reductions and
+        #: linearised plants (nanoctl.operating, nanoctl.linearize, keyed by the id of what
+        #: they derive from), the signal blocks and state scales
         self._reductions: dict[tuple[Any, ...], Any] = {}
         self._blocks = self._default_blocks()
         #: names of the blocks replaced by user-supplied systems
@@ -458,7 +459,10 @@ class Chain:
             disc_sys = None
             measured, held = (), ()
             saturations = (("u_ffgd", "u_ffgd_pre", *limits_v),)
-        sig_blocks = self._signal_blocks()
+        # the signal blocks and state scales are the same for every cut: made once
+        sig_blocks = self._reductions.get(("signal_blocks",))
+        if sig_blocks is None:
+            sig_blocks = self._reductions[("signal_blocks",)] = self._signal_blocks()
         plant_blocks = cont + sig_blocks
         inplist = ["F_ts", *held, *external]
         if cut is not None:
@@ -510,11 +514,18 @@ class Chain:
             held_limits={"u_ffgd": limits_v} if held else {},
             measured_limits={"y_lvdt": (-stroke_v, stroke_v)} if measured else {},
             saturations=saturations,
-            state_scale=_state_scale(plant.state_labels, p),
+            state_scale=self._state_scale(plant.state_labels),
             tipsample=self.tipsample,
             surface_m=p.surface_position_m,
             params=p,
         )
+
+    def _state_scale(self, labels: Sequence[str]) -> np.ndarray:
+        """:func:`_state_scale` of these state labels, worked out once per chain."""
+        key = ("state_scale", tuple(labels))
+        if key not in self._reductions:
+            self._reductions[key] = _state_scale(list(labels), self.params)
+        return self._reductions[key].copy()
 
     # ---------------------------------------------------------------- operating points
     def operating_point(self, name: str | None = None, **kwargs: Any) -> OperatingPoint:
