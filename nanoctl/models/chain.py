@@ -753,26 +753,87 @@ def _interconnect(
         outputs is not None and list(outputs) != list(outlist)
     ):
         raise NanoctlValueError("lti_interconnect: renamed inputs or outputs are not supported")
-    mats = [tuple(np.asarray(M, dtype=float) for M in (s.A, s.B, s.C, s.D)) for s in syslist]
-    nx = [m[0].shape[0] for m in mats]
-    nu = [m[1].shape[1] for m in mats]
-    ny = [m[2].shape[0] for m in mats]
-    N, U, Y = sum(nx), sum(nu), sum(ny)
+    st = _structure(syslist, inplist, outlist)
+    N, U, Y, K, E = st.N, st.U, st.Y, st.K, st.E
     A, B = np.zeros((N, N)), np.zeros((N, U))
     C, D = np.zeros((Y, N)), np.zeros((Y, U))
-    ix = iu = iy = 0
-    in_names: list[str] = []
-    out_names: list[str] = []
-    states: list[str] = []
-    for s, (a, b, c, d), n, m, p in zip(syslist, mats, nx, nu, ny, strict=True):
+    for s, (ix, iu, iy, n, m, p) in zip(syslist, st.slots, strict=True):
+        a, b, c, d = (np.asarray(M, dtype=float) for M in (s.A, s.B, s.C, s.D))
         A[ix : ix + n, ix : ix + n] = a
         B[ix : ix + n, iu : iu + m] = b
         C[iy : iy + p, ix : ix + n] = c
         D[iy : iy + p, iu : iu + m] = d
+    try:
+        M = np.linalg.solve(np.eye(Y) - D @ K, np.hstack([C, D @ E]))  # y = M [x; w]
+    except np.linalg.LinAlgError:
+        raise NanoctlValueError(f"lti_interconnect({name!r}): singular algebraic loop") from None
+    My, Mw = M[:, :N], M[:, N:]
+    BK = B @ K
+    Ac = A + BK @ My
+    Bc = BK @ Mw + B @ E
+    dts = [s.dt for s in syslist if s.dt is not None]
+    dt = next((t for t in dts if t), dts[0] if dts else None)
+    return make(
+        Ac,
+        Bc,
+        My[st.sel],
+        Mw[st.sel],
+        dt=dt,
+        inputs=list(inplist),
+        outputs=list(outlist),
+        states=list(st.states),
+        name=name,
+    )
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """How :func:`lti_interconnect` joins blocks with these signal names: sizes, each
+    block's (state, input, output) offsets and sizes, the 0/1 connection matrices (block
+    inputs from block outputs K, from external inputs E), the selected outputs and the
+    state names. The same for every parameter set of a sweep."""
+
+    N: int
+    U: int
+    Y: int
+    slots: tuple[tuple[int, int, int, int, int, int], ...]
+    K: np.ndarray
+    E: np.ndarray
+    sel: list[int]
+    states: tuple[str, ...]
+
+
+_STRUCTURES: dict[tuple[Any, ...], _Structure] = {}
+
+
+def _structure(
+    syslist: Sequence[Any], inplist: Sequence[str], outlist: Sequence[str]
+) -> _Structure:
+    """:class:`_Structure` of these blocks, memoised by their names (a few kept)."""
+    key = (
+        tuple(
+            (s.name, tuple(s.input_labels), tuple(s.output_labels), tuple(s.state_labels))
+            for s in syslist
+        ),
+        tuple(inplist),
+        tuple(outlist),
+    )
+    hit = _STRUCTURES.get(key)
+    if hit is not None:
+        return hit
+    slots = []
+    ix = iu = iy = 0
+    in_names: list[str] = []
+    out_names: list[str] = []
+    states: list[str] = []
+    for s in syslist:
+        n, m, p = len(s.state_labels), len(s.input_labels), len(s.output_labels)
+        slots.append((ix, iu, iy, n, m, p))
         ix, iu, iy = ix + n, iu + m, iy + p
         in_names += list(s.input_labels)
         out_names += list(s.output_labels)
         states += [f"{s.name}_{x}" for x in s.state_labels]
+    N, U, Y = ix, iu, iy
     if len(set(out_names)) != len(out_names):
         dup = sorted({o for o in out_names if out_names.count(o) > 1})
         raise NanoctlValueError(f"lti_interconnect: signal(s) {dup} produced by two blocks")
@@ -783,35 +844,20 @@ def _interconnect(
         if nm in where:
             K[i, where[nm]] = 1.0
     for j, nm in enumerate(inplist):
-        hit = [i for i, x in enumerate(in_names) if x == nm]
-        if not hit:
+        hit_in = [i for i, x in enumerate(in_names) if x == nm]
+        if not hit_in:
             raise NanoctlValueError(f"lti_interconnect: no block reads input {nm!r}")
-        E[hit, j] = 1.0
+        E[hit_in, j] = 1.0
     missing = [o for o in outlist if o not in where]
     if missing:
         raise NanoctlValueError(f"lti_interconnect: no block produces {missing}")
-    try:
-        M = np.linalg.solve(np.eye(Y) - D @ K, np.hstack([C, D @ E]))  # y = M [x; w]
-    except np.linalg.LinAlgError:
-        raise NanoctlValueError(f"lti_interconnect({name!r}): singular algebraic loop") from None
-    My, Mw = M[:, :N], M[:, N:]
-    BK = B @ K
-    Ac = A + BK @ My
-    Bc = BK @ Mw + B @ E
-    sel = [where[o] for o in outlist]
-    dts = [s.dt for s in syslist if s.dt is not None]
-    dt = next((t for t in dts if t), dts[0] if dts else None)
-    return make(
-        Ac,
-        Bc,
-        My[sel],
-        Mw[sel],
-        dt=dt,
-        inputs=list(inplist),
-        outputs=list(outlist),
-        states=states,
-        name=name,
-    )
+    K.flags.writeable = False
+    E.flags.writeable = False
+    st = _Structure(N, U, Y, tuple(slots), K, E, [where[o] for o in outlist], tuple(states))
+    if len(_STRUCTURES) >= 64:
+        _STRUCTURES.pop(next(iter(_STRUCTURES)))
+    _STRUCTURES[key] = st
+    return st
 
 
 def _rename_input(make: Any, sys: ct.StateSpace, old: str, new: str) -> ct.StateSpace:
