@@ -310,8 +310,11 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
     return np.unique(wp[wp > 0])
 
 
-def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
-    """Every crossing of the kind (rad/s), refined and checked on the reference."""
+def _crossings(
+    view: ContinuousView, ref: _Reference, kind: str, probes0: np.ndarray
+) -> list[float]:
+    """Every crossing of the kind (rad/s), refined and checked on the reference;
+    ``probes0``: :func:`_probe_frequencies` of the view."""
     k = _scalar.GAIN if kind == "gain" else _scalar.PHASE
 
     if kind == "gain":
@@ -339,7 +342,7 @@ def _crossings(view: ContinuousView, ref: _Reference, kind: str) -> list[float]:
         found = _dedupe(found)
         # completion: a sign change of f between probes with no crossing found between
         # them reveals a missed crossing; locate it by bracketing
-        probes = list(_probe_frequencies(view))
+        probes = list(probes0)
         for c in found:
             probes += [c * (1 - 1e-7), c * (1 + 1e-7)]
         probes = np.unique(np.array(probes))
@@ -416,7 +419,8 @@ def _margins_siso(
     view: ContinuousView = continuous_view(R, io="none")
     ref = _Reference(R)
     gcs: list[GainCrossover] = []
-    for w in _crossings(view, ref, "gain") if gain else ():
+    probes = _probe_frequencies(view) if (gain or phase) else np.zeros(0)
+    for w in _crossings(view, ref, "gain", probes) if gain else ():
         ph = float(np.degrees(np.angle(ref(w))))
         pm = _wrap180(180.0 + ph)
         dm = np.radians(pm % 360.0) / w if w > 0 else np.inf
@@ -428,7 +432,7 @@ def _margins_siso(
         Lw = ref(w)
         if np.isfinite(Lw) and Lw.real < 0 and abs(Lw.imag) <= _CHECK_TOL * abs(Lw):
             pcs.append(_phase_crossover(float(w), abs(Lw)))
-    for w in _crossings(view, ref, "phase") if phase else ():
+    for w in _crossings(view, ref, "phase", probes) if phase else ():
         Lw = ref(w)
         if Lw.real < 0 and w < w_end * (1 - 1e-12):
             pcs.append(_phase_crossover(float(w), abs(Lw)))
