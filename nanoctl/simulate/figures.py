@@ -46,15 +46,21 @@ def plot_result(result: SimulationResult, path: str | os.PathLike[str]) -> Path:
         ax.legend(loc="upper left")
         ax = axes[1]
         ax.plot(t, s["F_sim"], color="C3", label="F_sim (force on the user)")
-        ax.plot(t, s["F_can"] * p.scale.force_scale, color="C2", lw=0.8,
-                label="F_can x force_scale")
+        ax.plot(
+            t, s["F_can"] * p.scale.force_scale, color="C2", lw=0.8, label="F_can x force_scale"
+        )
         ax.set_ylabel("macro force (N)")
         ax.legend(loc="lower left")
         ax = axes[2]
         ax.plot(t, s["x_user"] / p.scale.position_scale * nm, label="x_user / position_scale")
         ax.plot(t, s["x_me"] * nm, label="x_me", ls="--")
-        ax.plot(t, s["x_ref"] / p.scale.position_scale * nm, label="x_ref / position_scale",
-                lw=0.8, color="0.5")
+        ax.plot(
+            t,
+            s["x_ref"] / p.scale.position_scale * nm,
+            label="x_ref / position_scale",
+            lw=0.8,
+            color="0.5",
+        )
         ax.set_ylabel("scaled position (nm)")
         ax.set_xlabel("time (s)")
         ax.legend(loc="upper left")
@@ -79,13 +85,17 @@ def plot_result(result: SimulationResult, path: str | os.PathLike[str]) -> Path:
         for e in result.events:
             if e.kind in ("snap_in", "snap_off"):
                 ax.annotate(e.kind, (0, 0), xycoords="axes fraction", alpha=0)
-        fig.suptitle(f"{result.scenario}: AFM approach-withdrawal (paper Fig. 5 layout), "
-                     f"V = {p.tipsample.voltage_v:g} V")
+        fig.suptitle(
+            f"{result.scenario}: AFM approach-withdrawal (paper Fig. 5 layout), "
+            f"V = {p.tipsample.voltage_v:g} V"
+        )
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
-    fig.savefig(tmp)
+    # no creation date (SVG) or software tag (PNG): the same result gives the same bytes
+    meta = {".svg": {"Date": None}, ".png": {"Software": None}}.get(out.suffix.lower())
+    fig.savefig(tmp, metadata=meta)
     plt.close(fig)
     os.replace(tmp, out)
     return out
