@@ -38,17 +38,10 @@ def min_hermitian_eigenvalue(R: Realization) -> tuple[float, float]:
     if m == 1:
         # SISO: He G = Re G (no eigensolver per point), and the peak's bounded polish
         # compiled (analysis._scalar; a linear solve per point instead of the modal sum)
-        a_, b_, c_ = (np.ascontiguousarray(X, dtype=float) for X in (A, B[:, 0], C[0]))
-        d_ = float(D[0, 0])
+        local_max = _scalar.local_max(_scalar.REAL, _scalar.siso(A, B, C, D, 1.0, None))
 
         def f(w: np.ndarray) -> np.ndarray:
             return -ev(1j * np.asarray(w, dtype=float))[:, 0, 0].real
-
-        def local_max(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
-            x, fx, flag = _scalar.fminbound(
-                _scalar.REAL, a_, b_, c_, d_, 1.0, -1.0, lo, hi, xatol, 500
-            )
-            return (float(x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
 
     else:
 

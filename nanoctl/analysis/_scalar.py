@@ -10,8 +10,9 @@ scipy/optimize/Zeros/brentq.c) and :func:`fminbound` scipy's bounded Brent minim
 (``_minimize_scalar_bounded``), step for step, on the response evaluated by Gaussian
 elimination with partial pivoting (LAPACK's getrf/getrs order for one right-hand side).
 
-Frequency functions (``kind``), of the physical frequency w in rad/s, on the point
-z = j w / w0 (continuous, ``dt <= 0``) or z = exp(j w dt) (discrete):
+Each function takes the realisation as one :data:`Siso` tuple (A, b, c, d, w0, dt) (built
+by :func:`siso`) and a frequency function (``kind``) of the physical frequency w in rad/s,
+evaluated at z = j w / w0 (continuous, ``dt <= 0``) or z = exp(j w dt) (discrete):
 
 - ``GAIN`` (0): log |L(z)| (a gain crossover where it is 0);
 - ``PHASE`` (1): Im L(z) / |L(z)| (a phase crossover where it is 0);
@@ -24,6 +25,8 @@ error did); a zero response gives NaN for ``PHASE`` (the callers skipped it).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numba import njit
 
@@ -32,15 +35,38 @@ __all__ = [
     "NEG_ABS",
     "PHASE",
     "REAL",
+    "Siso",
     "brentq",
     "fminbound",
+    "local_max",
     "refine_root",
     "response",
+    "siso",
     "value",
     "values",
 ]
 
 GAIN, PHASE, NEG_ABS, REAL = 0, 1, 2, 3
+
+Siso = tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]
+"""A SISO realisation for the compiled functions: (A (n, n), b (n,), c (n,), d, w0, dt), with
+the frequency points z = j w / w0 (continuous, ``dt <= 0``) or exp(j w dt) (discrete)."""
+
+
+def siso(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, w0: float, dt: float | None
+) -> Siso:
+    """The :data:`Siso` tuple of a realisation with one input and one output (arrays made
+    contiguous float64, ``dt`` None -> -1: continuous)."""
+    return (
+        np.ascontiguousarray(A, dtype=float),
+        np.ascontiguousarray(B[:, 0], dtype=float),
+        np.ascontiguousarray(C[0], dtype=float),
+        float(D[0, 0]),
+        float(w0),
+        -1.0 if dt is None else float(dt),
+    )
+
 
 _SQRT_EPS = float(np.sqrt(2.2e-16))  # as in scipy's _minimize_scalar_bounded
 _GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))
@@ -68,15 +94,11 @@ def response(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z: complex) 
 @njit(cache=True, error_model="numpy")
 def value(
     kind: int,
-    A: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: float,
-    w0: float,
-    dt: float,
+    sys: Siso,
     w: float,
 ) -> float:
     """The frequency function ``kind`` at the physical frequency w (rad/s)."""
+    A, b, c, d, w0, dt = sys
     if np.isinf(w) or A.shape[0] == 0:
         v = complex(d)
     elif dt > 0.0:
@@ -96,30 +118,20 @@ def value(
 @njit(cache=True, error_model="numpy")
 def values(
     kind: int,
-    A: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: float,
-    w0: float,
-    dt: float,
+    sys: Siso,
     ws: np.ndarray,
 ) -> np.ndarray:
     """:func:`value` at each frequency of ``ws`` (rad/s)."""
     out = np.empty(ws.size)
     for i in range(ws.size):
-        out[i] = value(kind, A, b, c, d, w0, dt, ws[i])
+        out[i] = value(kind, sys, ws[i])
     return out
 
 
 @njit(cache=True, error_model="numpy")
 def brentq(
     kind: int,
-    A: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: float,
-    w0: float,
-    dt: float,
+    sys: Siso,
     xa: float,
     xb: float,
     xtol: float,
@@ -131,8 +143,8 @@ def brentq(
     (scipy: ValueError)."""
     xpre, xcur = xa, xb
     xblk, fblk, spre, scur = 0.0, 0.0, 0.0, 0.0
-    fpre = value(kind, A, b, c, d, w0, dt, xpre)
-    fcur = value(kind, A, b, c, d, w0, dt, xcur)
+    fpre = value(kind, sys, xpre)
+    fcur = value(kind, sys, xcur)
     if fpre == 0.0:
         return xpre, 0
     if fcur == 0.0:
@@ -168,24 +180,19 @@ def brentq(
             xcur += scur
         else:
             xcur += delta if sbis > 0.0 else -delta
-        fcur = value(kind, A, b, c, d, w0, dt, xcur)
+        fcur = value(kind, sys, xcur)
     return xcur, 1
 
 
 @njit(cache=True, error_model="numpy")
 def refine_root(
     kind: int,
-    A: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: float,
-    w0: float,
-    dt: float,
+    sys: Siso,
     w: float,
 ) -> tuple[float, bool]:
     """A root of ``value(kind, ...)`` near w: a bracket grown from 1e-10 relative by
     decades up to 1e-3 on either side, then :func:`brentq` to 1e-15 (root, found)."""
-    f0 = value(kind, A, b, c, d, w0, dt, w)
+    f0 = value(kind, sys, w)
     if f0 == 0.0:
         return w, True
     if np.isnan(f0):
@@ -194,13 +201,13 @@ def refine_root(
     delta = 1e-10
     while delta <= 1e-3:
         lo, hi = max(w - delta * scale, 0.0), w + delta * scale
-        flo = value(kind, A, b, c, d, w0, dt, lo)
-        fhi = value(kind, A, b, c, d, w0, dt, hi)
+        flo = value(kind, sys, lo)
+        fhi = value(kind, sys, hi)
         if np.sign(flo) != np.sign(f0):
-            r, st = brentq(kind, A, b, c, d, w0, dt, lo, w, 1e-15 * scale, 1e-15, 200)
+            r, st = brentq(kind, sys, lo, w, 1e-15 * scale, 1e-15, 200)
             return r, st == 0
         if np.sign(fhi) != np.sign(f0):
-            r, st = brentq(kind, A, b, c, d, w0, dt, w, hi, 1e-15 * scale, 1e-15, 200)
+            r, st = brentq(kind, sys, w, hi, 1e-15 * scale, 1e-15, 200)
             return r, st == 0
         delta *= 10.0
     return np.nan, False
@@ -209,12 +216,7 @@ def refine_root(
 @njit(cache=True, error_model="numpy")
 def fminbound(
     kind: int,
-    A: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: float,
-    w0: float,
-    dt: float,
+    sys: Siso,
     x1: float,
     x2: float,
     xatol: float,
@@ -227,7 +229,7 @@ def fminbound(
     nfc, xf = fulc, fulc
     rat = e = 0.0
     x = xf
-    fx = value(kind, A, b, c, d, w0, dt, x)
+    fx = value(kind, sys, x)
     num = 1
     fu = np.inf
     ffulc = fnfc = fx
@@ -261,7 +263,7 @@ def fminbound(
             rat = _GOLDEN * e
         si = np.sign(rat) + (1.0 if rat == 0 else 0.0)
         x = xf + si * max(abs(rat), tol1)
-        fu = value(kind, A, b, c, d, w0, dt, x)
+        fu = value(kind, sys, x)
         num += 1
         if fu <= fx:
             if x >= xf:
@@ -290,3 +292,15 @@ def fminbound(
     if np.isnan(xf) or np.isnan(fx) or np.isnan(fu):
         flag = 2
     return xf, fx, flag
+
+
+def local_max(kind: int, sys: Siso) -> Callable[[float, float, float], tuple[float, float] | None]:
+    """The bounded local maximisation of -``value(kind, sys, w)`` (|L| for ``NEG_ABS``,
+    -Re L for ``REAL``) that :func:`nanoctl.analysis._levelset.maximize_over_frequency`
+    takes as ``local_max``: (w, maximum) or None when the search did not converge."""
+
+    def search(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
+        x, fx, flag = fminbound(kind, sys, lo, hi, xatol, 500)
+        return (float(x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
+
+    return search

@@ -192,11 +192,8 @@ class _Reference:
     def __init__(self, R: Realization) -> None:
         Rn, _t, w0, _su, _sy = normalize_matrices(R, io="none")
         self.R, self.w0, self.dt = Rn, w0, R.dt
-        self._A = np.ascontiguousarray(Rn.A, dtype=float)
-        self._b = np.ascontiguousarray(Rn.B[:, 0], dtype=float)
-        self._c = np.ascontiguousarray(Rn.C[0], dtype=float)
-        self._d = float(Rn.D[0, 0])
-        self._dt = -1.0 if R.dt is None else float(R.dt)
+        self._sys = _scalar.siso(Rn.A, Rn.B, Rn.C, Rn.D, w0, R.dt)
+        self._A, self._b, self._c, self._d = self._sys[:4]
 
     def point(self, w: float) -> complex:
         """The evaluation point (s or z) of the physical frequency w."""
@@ -211,44 +208,20 @@ class _Reference:
 
     def values(self, kind: int, ws: np.ndarray) -> np.ndarray:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at each w."""
-        return _scalar.values(
-            kind,
-            self._A,
-            self._b,
-            self._c,
-            self._d,
-            self.w0,
-            self._dt,
-            np.ascontiguousarray(ws, dtype=float),
-        )
+        return _scalar.values(kind, self._sys, np.ascontiguousarray(ws, dtype=float))
 
     def value(self, kind: int, w: float) -> float:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at w."""
-        return float(_scalar.value(kind, self._A, self._b, self._c, self._d, self.w0, self._dt, w))
+        return float(_scalar.value(kind, self._sys, w))
 
     def refine(self, kind: int, w: float) -> float | None:
         """A root of the frequency function ``kind`` near w, or None."""
-        r, found = _scalar.refine_root(
-            kind, self._A, self._b, self._c, self._d, self.w0, self._dt, w
-        )
+        r, found = _scalar.refine_root(kind, self._sys, w)
         return float(r) if found else None
 
     def root(self, kind: int, a: float, b: float) -> float | None:
         """The root of the frequency function ``kind`` in a sign-changing [a, b], or None."""
-        r, status = _scalar.brentq(
-            kind,
-            self._A,
-            self._b,
-            self._c,
-            self._d,
-            self.w0,
-            self._dt,
-            a,
-            b,
-            1e-15 * b,
-            1e-15,
-            200,
-        )
+        r, status = _scalar.brentq(kind, self._sys, a, b, 1e-15 * b, 1e-15, 200)
         return float(r) if status == 0 else None
 
 

@@ -90,19 +90,12 @@ def _linf_continuous(R: Realization, rtol: float) -> tuple[float, float]:
         return level_crossings(A, B, Qx, Sx, Rx)
 
     ev = ResponseEvaluator(A, B, C, D)
-    local_max = None
-    if B.shape[1] == 1 and C.shape[0] == 1:
-        # SISO: the peak's bounded polish compiled (analysis._scalar; a linear solve per
-        # point instead of the modal sum, both exact to rounding)
-        a_, b_, c_ = (np.ascontiguousarray(X, dtype=float) for X in (A, B[:, 0], C[0]))
-        d_ = float(D[0, 0])
-
-        def local_max(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
-            x, fx, flag = _scalar.fminbound(
-                _scalar.NEG_ABS, a_, b_, c_, d_, 1.0, -1.0, lo, hi, xatol, 500
-            )
-            return (float(x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
-
+    # SISO: the peak's bounded polish compiled (analysis._scalar; a linear solve per point
+    # instead of the modal sum, both exact to rounding)
+    siso = B.shape[1] == 1 and C.shape[0] == 1
+    local_max = (
+        _scalar.local_max(_scalar.NEG_ABS, _scalar.siso(A, B, C, D, 1.0, None)) if siso else None
+    )
     value, w = maximize_over_frequency(
         lambda x: _sigma_max(ev, x),
         crossings,
@@ -128,12 +121,11 @@ def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
     lo, hi = max(w * (1 - 1e-6), 0.0), min(w * (1 + 1e-6), wmax)
     if Rr.m == 1 and Rr.p == 1:
         # SISO: the compiled bounded search (scipy's algorithm, see analysis._scalar)
-        A, b, c = (np.ascontiguousarray(X, dtype=float) for X in (Rr.A, Rr.B[:, 0], Rr.C[0]))
-        d, dt = float(Rr.D[0, 0]), -1.0 if R.dt is None else float(R.dt)
-        best_w, best = w, -_scalar.value(_scalar.NEG_ABS, A, b, c, d, w0, dt, w) * gain
+        sys = _scalar.siso(Rr.A, Rr.B, Rr.C, Rr.D, w0, R.dt)
+        best_w, best = w, -_scalar.value(_scalar.NEG_ABS, sys, w) * gain
         if hi > lo:
             x, fx, _flag = _scalar.fminbound(
-                _scalar.NEG_ABS, A, b, c, d, w0, dt, lo, hi, 1e-15 * max(w, 1e-300), 500
+                _scalar.NEG_ABS, sys, lo, hi, 1e-15 * max(w, 1e-300), 500
             )
             if -fx * gain > best:
                 best_w, best = float(x), float(-fx * gain)
