@@ -56,24 +56,45 @@ def _small(tmp_path: Path, extra: str = "") -> Path:
     return f
 
 
-def _diff(a, b, path="", out=None):
+def _disk_range_condition(d):
+    """Relative condition number of a disk margin's gain range (low, high) as a function of
+    alpha, d low/low = kappa d alpha/alpha: kappa = alpha ((1 - s)/|2 - alpha (1 - s)| +
+    (1 + s)/|2 + alpha (1 + s)|) for low (s the skew; the signs swap for high). It grows
+    without bound as alpha (1 - s) -> 2: the free-space AFM-EVM loop's alpha 1.9999952 gives
+    kappa ~ 4e5, so its gain range moves 1e-6 when alpha moves 2.3e-12."""
+    try:
+        a, s = float(d["alpha"]), float(d.get("skew", 0.0))
+    except (KeyError, TypeError, ValueError):
+        return 1.0
+    if not math.isfinite(a):
+        return 1.0
+    lo = (1 - s) / max(abs(2 - a * (1 - s)), 1e-300) + (1 + s) / max(abs(2 + a * (1 + s)), 1e-300)
+    hi = (1 - s) / max(abs(2 + a * (1 - s)), 1e-300) + (1 + s) / max(abs(2 - a * (1 + s)), 1e-300)
+    return max(1.0, a * lo, a * hi)
+
+
+def _diff(a, b, path="", out=None, scale=1.0):
     out = [] if out is None else out
     sim = path.startswith(".simulations")
     lmi = ".passivity." in path
-    rtol = SIM_RTOL if sim else (LMI_RTOL if lmi else RTOL)
+    rtol = (SIM_RTOL if sim else (LMI_RTOL if lmi else RTOL)) * scale
     if path.endswith(PEAK_KEYS):
         rtol = PEAK_RTOL
     if isinstance(a, dict) and isinstance(b, dict):
         if set(a) != set(b):
             out.append(f"{path}: keys {sorted(set(a) ^ set(b))}")
+        # a disk margin's gain range is a function of alpha (compared at RTOL) that can be
+        # ill conditioned: compared at RTOL times its condition number
+        kappa = _disk_range_condition(a) if "gain_range" in a else 1.0
         for k in set(a) & set(b):
             if not ((sim and k in SIM_SKIP) or (lmi and k in LMI_SKIP)):
-                _diff(a[k], b[k], f"{path}.{k}", out)
+                sub = kappa if k in ("gain_range", "gain_margin_db") else 1.0
+                _diff(a[k], b[k], f"{path}.{k}", out, scale * sub)
     elif isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             out.append(f"{path}: length {len(a)} != {len(b)}")
         for i, (x, y) in enumerate(zip(a, b, strict=False)):
-            _diff(x, y, f"{path}[{i}]", out)
+            _diff(x, y, f"{path}[{i}]", out, scale)
     elif (
         isinstance(a, float | int)
         and isinstance(b, float | int)
