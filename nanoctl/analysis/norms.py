@@ -4,8 +4,10 @@ The H-infinity norm uses the quadratically convergent level-set algorithm of Boy
 Balakrishnan (1990) and Bruinsma and Steinbuch (1990): at a level slightly above the best
 gain found so far, the imaginary-axis eigenvalues of a Hamiltonian matrix give every
 frequency where a singular value crosses the level; the gain at the midpoints of the
-crossings raises the level, until no crossing is left. No frequency grid is involved, so a
-resonance with Q in the thousands cannot be stepped over. The system is normalised first
+crossings raises the level, until no crossing is left. The result does not rest on a
+frequency grid, so a resonance with Q in the thousands cannot be stepped over (a coarse
+guard grid only raises the starting level, see ``_levelset.maximize_over_frequency``). The
+system is normalised first
 (:mod:`nanoctl.analysis.scaling`), and discrete systems are mapped exactly to continuous
 time by the bilinear map z = (1 + s) / (1 - s) (the unit circle onto the imaginary axis,
 exp(j theta) <-> j tan(theta / 2)).
