@@ -36,6 +36,7 @@ __all__ = [
     "PHASE",
     "REAL",
     "Siso",
+    "at",
     "brentq",
     "fminbound",
     "local_max",
@@ -92,19 +93,20 @@ def response(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z: complex) 
 
 
 @njit(cache=True, error_model="numpy")
-def value(
-    kind: int,
-    sys: Siso,
-    w: float,
-) -> float:
-    """The frequency function ``kind`` at the physical frequency w (rad/s)."""
+def at(sys: Siso, w: float) -> complex:
+    """L at the physical frequency w (rad/s): d at w = inf or without states."""
     A, b, c, d, w0, dt = sys
     if np.isinf(w) or A.shape[0] == 0:
-        v = complex(d)
-    elif dt > 0.0:
-        v = response(A, b, c, d, np.exp(1j * w * dt))
-    else:
-        v = response(A, b, c, d, 1j * w / w0)
+        return complex(d)
+    if dt > 0.0:
+        return response(A, b, c, d, np.exp(1j * w * dt))
+    return response(A, b, c, d, 1j * w / w0)
+
+
+@njit(cache=True, error_model="numpy")
+def value(kind: int, sys: Siso, w: float) -> float:
+    """The frequency function ``kind`` at the physical frequency w (rad/s)."""
+    v = at(sys, w)
     a = abs(v)
     if kind == GAIN:
         return np.log(a)
@@ -116,11 +118,7 @@ def value(
 
 
 @njit(cache=True, error_model="numpy")
-def values(
-    kind: int,
-    sys: Siso,
-    ws: np.ndarray,
-) -> np.ndarray:
+def values(kind: int, sys: Siso, ws: np.ndarray) -> np.ndarray:
     """:func:`value` at each frequency of ``ws`` (rad/s)."""
     out = np.empty(ws.size)
     for i in range(ws.size):

@@ -191,20 +191,10 @@ class _Reference:
 
     def __init__(self, R: Realization) -> None:
         Rn, _t, w0, _su, _sy = normalize_matrices(R, io="none")
-        self.R, self.w0, self.dt = Rn, w0, R.dt
         self._sys = _scalar.siso(Rn.A, Rn.B, Rn.C, Rn.D, w0, R.dt)
-        self._A, self._b, self._c, self._d = self._sys[:4]
-
-    def point(self, w: float) -> complex:
-        """The evaluation point (s or z) of the physical frequency w."""
-        if self.dt is None:
-            return 1j * w / self.w0
-        return complex(np.exp(1j * w * self.dt))
 
     def __call__(self, w: float) -> complex:
-        if np.isinf(w) or self.R.n == 0:
-            return complex(self._d)
-        return complex(_scalar.response(self._A, self._b, self._c, self._d, self.point(w)))
+        return complex(_scalar.at(self._sys, float(w)))
 
     def values(self, kind: int, ws: np.ndarray) -> np.ndarray:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at each w."""
