@@ -73,23 +73,180 @@ _SQRT_EPS = float(np.sqrt(2.2e-16))  # as in scipy's _minimize_scalar_bounded
 _GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))
 
 
+@njit(cache=True, inline="always")
+def _two_sum(a: float, b: float) -> tuple[float, float]:  # pragma: no cover
+    """s + e = a + b exactly (Knuth's TwoSum)."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+@njit(cache=True, inline="always")
+def _two_prod(a: float, b: float) -> tuple[float, float]:  # pragma: no cover
+    """p + e = a b exactly (Dekker's TwoProduct with Veltkamp's splitting)."""
+    p = a * b
+    c = 134217729.0 * a
+    ah = c - (c - a)
+    al = a - ah
+    c = 134217729.0 * b
+    bh = c - (c - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@njit(cache=True, inline="always")
+def _dot2_add(p: float, s: float, a: float, b: float) -> tuple[float, float]:  # pragma: no cover
+    """One step of Ogita, Rump and Oishi's Dot2 (a sum as if in twice the precision):
+    (p, s) + a b."""
+    h, r = _two_prod(a, b)
+    p, q = _two_sum(p, h)
+    return p, s + (q + r)
+
+
 @njit(cache=True, error_model="numpy")
-def response(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z: complex) -> complex:
-    """c (z I - A)^-1 b + d for real A (n, n), b (n,), c (n,); ``inf`` if singular."""
+def _lu(M: np.ndarray) -> tuple[np.ndarray, bool]:  # pragma: no cover
+    """In-place LU factorisation with partial pivoting of a complex matrix (LAPACK getrf's
+    pivoting rule); (pivots, nonsingular)."""
+    n = M.shape[0]
+    piv = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        p, big = k, abs(M[k, k])
+        for i in range(k + 1, n):
+            a = abs(M[i, k])
+            if a > big:
+                p, big = i, a
+        piv[k] = p
+        if big == 0.0:
+            return piv, False
+        if p != k:
+            for j in range(n):
+                M[k, j], M[p, j] = M[p, j], M[k, j]
+        inv = 1.0 / M[k, k]
+        for i in range(k + 1, n):
+            M[i, k] *= inv
+            f = M[i, k]
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    M[i, j] -= f * M[k, j]
+    return piv, True
+
+
+@njit(cache=True, error_model="numpy")
+def _lu_solve(LU: np.ndarray, piv: np.ndarray, r: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """Solve with the factors of :func:`_lu` (getrs order)."""
+    n = LU.shape[0]
+    x = r.copy()
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            x[k], x[p] = x[p], x[k]
+    for i in range(n):
+        acc = x[i]
+        for j in range(i):
+            acc -= LU[i, j] * x[j]
+        x[i] = acc
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for j in range(i + 1, n):
+            acc -= LU[i, j] * x[j]
+        x[i] = acc / LU[i, i]
+    return x
+
+
+REFINEMENT_STEPS = 4
+"""At most this many steps of iterative refinement per evaluation: each gains about
+-log10(eps cond) digits on x + xl (twice the working precision); a correction below 1e-30
+of x ends it."""
+
+
+@njit(cache=True, error_model="numpy")
+def response_shifted(
+    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z0: float, e: complex
+) -> complex:  # pragma: no cover
+    """c (z I - A)^-1 b + d at z = z0 + e for real A (n, n), b (n,), c (n,); ``inf`` if
+    (z I - A) is exactly singular.
+
+    Exact to rounding of the *given* matrices, not only backward stable: the solution is
+    carried in twice the working precision (x + xl) and refined with residuals
+    b - (z I - A)(x + xl) accumulated as if in twice the precision (Dot2), and so is the
+    output c (x + xl) + d, so the error is about eps times the value as long as the
+    resolvent's condition number is well below 1/eps (the output's cancellation, c x ~ 1
+    from |x| ~ 1e10 in a companion form, is then harmless). A plain solve loses the digits that the
+    non-normality of the realisation amplifies: measured on a third-order discrete loop in
+    companion form with poles 2e-7 inside the unit circle, L at its resonance 0.6 % off
+    (-14384 against -14298 in 50-digit arithmetic). ``z0`` (0 or 1) and ``e`` keep the point
+    exact near z = 1: exp(j w dt) is 1 + e with e = expm1(j w dt) known to full relative
+    accuracy, while 1 + e rounded would lose the digits of e that decide the distance to a
+    pole next to z = 1."""
     n = A.shape[0]
+    if n == 0:
+        return complex(d)
+    z = z0 + e
     M = np.empty((n, n), dtype=np.complex128)
     for i in range(n):
         for j in range(n):
             M[i, j] = -A[i, j]
-        M[i, i] += z
-    try:
-        x = np.linalg.solve(M, b.astype(np.complex128))
-    except Exception:  # singular: numba raises for an exactly zero pivot
+        M[i, i] = (z0 - A[i, i]) + e
+    piv, ok = _lu(M)
+    if not ok:
         return complex(np.inf, 0.0)
-    out = complex(d)
+    x = _lu_solve(M, piv, b.astype(np.complex128))
+    xl = np.zeros(n, dtype=np.complex128)  # x is carried as x + xl (twice the precision)
+    er, ei = e.real, e.imag
+    r = np.empty(n, dtype=np.complex128)
+    for _ in range(REFINEMENT_STEPS):
+        # r = b - (z0 + e) (x + xl) + A (x + xl), each component in Dot2
+        for i in range(n):
+            pr, sr, pi_, si = b[i], 0.0, 0.0, 0.0
+            for xr, xi in ((x[i].real, x[i].imag), (xl[i].real, xl[i].imag)):
+                pr, sr = _dot2_add(pr, sr, -z0, xr)
+                pr, sr = _dot2_add(pr, sr, -er, xr)
+                pr, sr = _dot2_add(pr, sr, ei, xi)
+                pi_, si = _dot2_add(pi_, si, -z0, xi)
+                pi_, si = _dot2_add(pi_, si, -er, xi)
+                pi_, si = _dot2_add(pi_, si, -ei, xr)
+            for j in range(n):
+                a = A[i, j]
+                if a != 0.0:
+                    pr, sr = _dot2_add(pr, sr, a, x[j].real)
+                    pr, sr = _dot2_add(pr, sr, a, xl[j].real)
+                    pi_, si = _dot2_add(pi_, si, a, x[j].imag)
+                    pi_, si = _dot2_add(pi_, si, a, xl[j].imag)
+            r[i] = complex(pr + sr, pi_ + si)
+        dx = _lu_solve(M, piv, r)
+        small = True
+        for i in range(n):
+            # x + (xl + dx) renormalised into a high and a low part
+            hr, lr = _two_sum(x[i].real, xl[i].real + dx[i].real)
+            hi, li = _two_sum(x[i].imag, xl[i].imag + dx[i].imag)
+            x[i], xl[i] = complex(hr, hi), complex(lr, li)
+            if abs(dx[i]) > 1e-30 * abs(x[i]):
+                small = False
+        if small:
+            break
+    if not np.isfinite(z):
+        return complex(np.inf, 0.0)
+    pr, sr, pi_, si = d, 0.0, 0.0, 0.0
     for i in range(n):
-        out += c[i] * x[i]
-    return out
+        pr, sr = _dot2_add(pr, sr, c[i], x[i].real)
+        pr, sr = _dot2_add(pr, sr, c[i], xl[i].real)
+        pi_, si = _dot2_add(pi_, si, c[i], x[i].imag)
+        pi_, si = _dot2_add(pi_, si, c[i], xl[i].imag)
+    return complex(pr + sr, pi_ + si)
+
+
+@njit(cache=True, error_model="numpy")
+def response(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z: complex) -> complex:
+    """c (z I - A)^-1 b + d for real A (n, n), b (n,), c (n,) (:func:`response_shifted` at
+    z0 = 0); ``inf`` if singular."""
+    return response_shifted(A, b, c, d, 0.0, z)
+
+
+@njit(cache=True, error_model="numpy")
+def _expm1j(x: float) -> complex:  # pragma: no cover
+    """exp(j x) - 1 to full relative accuracy: -2 sin(x/2)^2 + j sin x."""
+    h = np.sin(0.5 * x)
+    return complex(-2.0 * h * h, np.sin(x))
 
 
 @njit(cache=True, error_model="numpy")
@@ -99,8 +256,8 @@ def at(sys: Siso, w: float) -> complex:
     if np.isinf(w) or A.shape[0] == 0:
         return complex(d)
     if dt > 0.0:
-        return response(A, b, c, d, np.exp(1j * w * dt))
-    return response(A, b, c, d, 1j * w / w0)
+        return response_shifted(A, b, c, d, 1.0, _expm1j(w * dt))
+    return response_shifted(A, b, c, d, 0.0, 1j * w / w0)
 
 
 @njit(cache=True, error_model="numpy")
