@@ -252,21 +252,78 @@ def _pencil_candidates(view: ContinuousView, kind: str) -> np.ndarray:
     return np.asarray(view.to_rad_s(w), dtype=float)
 
 
+PROBES_PER_DECADE = 8
+"""Density of the log grid of the bracketing scan between the slowest and the fastest
+pole or zero (:func:`_probe_frequencies`)."""
+
+
+def _view_zeros(view: ContinuousView) -> np.ndarray:
+    """Finite transmission zeros of the SISO view (the antiresonances of |L|)."""
+    Rc = view.R
+    n = Rc.n
+    if n == 0:
+        return np.zeros(0, dtype=complex)
+    M = np.empty((n + 1, n + 1))
+    M[:n, :n], M[:n, n:], M[n:, :n], M[n:, n:] = Rc.A, Rc.B, Rc.C, Rc.D
+    N = np.zeros_like(M)
+    N[:n, :n] = np.eye(n)
+    try:
+        return finite_pencil_eigenvalues(M, N)
+    except (SingularPencilError, np.linalg.LinAlgError):
+        return np.zeros(0, dtype=complex)
+
+
+def _bandwidth_probes(roots: np.ndarray) -> list[np.ndarray]:
+    """Normalised frequencies around each lightly damped root r = -zeta wn + j wd: wd and wn,
+    and wn (1 +- zeta 2^k) for k = 0, 1, ... while zeta 2^k < 1/2 (and 8 zeta for a
+    well-damped root). Near a resonance or an antiresonance |L| and the phase change over a
+    band of relative width ~zeta; two crossings inside one such band would be between two
+    probes of a coarser grid, with the same sign at both, and stay unseen."""
+    out: list[np.ndarray] = []
+    for r in roots:
+        wn = abs(r)
+        if not np.isfinite(wn) or wn == 0.0:
+            continue
+        wd = abs(r.imag)
+        zeta = min(abs(r.real) / wn, 1.0)
+        out.append(np.array([wn, wd]))
+        if wd == 0.0:
+            continue
+        zeta = max(zeta, 1e-15)
+        k = np.arange(max(int(np.ceil(np.log2(0.5 / zeta))), 1) + 1)
+        d = np.minimum(zeta * np.exp2(k), 0.9)
+        out.append(wn * np.concatenate([1.0 - d, 1.0 + d]))
+    return out
+
+
 def _probe_frequencies(view: ContinuousView) -> np.ndarray:
-    """Frequencies (rad/s) where the signs of |L| - 1 and Im L are checked: the pole
-    frequencies (the resonance peaks) and frequencies far below and above them."""
-    lam = _memo.eigvals(view.R.A) if view.R.n else np.zeros(0)
-    w = np.concatenate([np.abs(lam), np.abs(lam.imag)])
-    w = w[(w > 1e-8 * max(1.0, float(np.max(w)) if w.size else 1.0))]
-    lo = float(w.min()) if w.size else 1.0
-    hi = float(w.max()) if w.size else 1.0
-    low = [lo * 1e-4]
-    if _has_pole_at_zero(view):
-        # a pole at (or numerically at) zero: |L| grows without bound at low frequency and
-        # a gain crossover may lie far below the other poles (measured: 3e-5 times the
-        # slowest nonzero pole of an AFM-EVM loop in free space)
-        low.append(lo * 1e-10)
-    w = np.concatenate([w, low, [hi * 1e4]])
+    """Frequencies (rad/s) of the bracketing scan that cross-checks the pencil's crossings:
+    the signs of |L| - 1 and Im L are compared between neighbours, and a change with no
+    crossing found between them is located by bracketing. The scan's density follows the
+    poles' and zeros' bandwidths (:func:`_bandwidth_probes`), on a log grid of
+    :data:`PROBES_PER_DECADE` per decade from four decades below the slowest pole or zero to
+    four above the fastest (ten below with a pole at zero: |L| grows without bound there and
+    a gain crossover may lie far below the other poles; measured: 3e-5 times the slowest
+    nonzero pole of an AFM-EVM loop in free space)."""
+    lam = _memo.eigvals(view.R.A) if view.R.n else np.zeros(0, dtype=complex)
+    roots = np.concatenate([lam, _view_zeros(view)])
+    roots = roots[np.isfinite(roots)]
+    mods = np.abs(roots)
+    big = float(np.max(mods)) if mods.size else 1.0
+    nz = mods[mods > 1e-8 * max(1.0, big)]
+    lo = float(nz.min()) if nz.size else 1.0
+    hi = float(nz.max()) if nz.size else 1.0
+    lo *= 1e-10 if _has_pole_at_zero(view) else 1e-4
+    hi *= 1e4
+    k = max(int(np.ceil(np.log10(hi / lo) * PROBES_PER_DECADE)), 1)
+    parts = [np.logspace(np.log10(lo), np.log10(hi), k + 1)]
+    parts += _bandwidth_probes(roots[mods > 1e-8 * max(1.0, big)])
+    w = np.concatenate(parts)
+    w = w[np.isfinite(w) & (w > 0)]
+    if view.dt is not None:
+        # the bilinear view's frequency w maps onto theta = 2 arctan(w): everything above
+        # the fastest root lands just below Nyquist
+        w = w[w < 1e12 * max(hi, 1.0)]
     wp = np.asarray(view.to_rad_s(w), dtype=float)
     if view.dt is not None:
         wp = np.minimum(wp, (1 - 1e-9) * np.pi / view.dt)
@@ -305,17 +362,16 @@ def _crossings(
         found = _dedupe(found)
         # completion: a sign change of f between probes with no crossing found between
         # them reveals a missed crossing; locate it by bracketing
-        probes = list(probes0)
-        for c in found:
-            probes += [c * (1 - 1e-7), c * (1 + 1e-7)]
-        probes = np.unique(np.array(probes))
+        fc = np.asarray(found, dtype=float)
+        probes = np.unique(np.concatenate([probes0, fc * (1 - 1e-7), fc * (1 + 1e-7)]))
         vals = ref.values(k, probes)
-        for a, b, fa, fb in zip(probes[:-1], probes[1:], vals[:-1], vals[1:], strict=True):
-            if not (np.isfinite(fa) and np.isfinite(fb)) or np.sign(fa) == np.sign(fb):
+        fin = np.isfinite(vals)
+        change = fin[:-1] & fin[1:] & (np.sign(vals[:-1]) != np.sign(vals[1:]))
+        for i in np.flatnonzero(change):
+            a, b = float(probes[i]), float(probes[i + 1])
+            if np.any((fc > a) & (fc < b)):
                 continue
-            if any(a < c < b for c in found):
-                continue
-            r = ref.root(k, float(a), float(b))
+            r = ref.root(k, a, b)
             if r is not None and ok(r):
                 found.append(r)
     return _dedupe(found)
