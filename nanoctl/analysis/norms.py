@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
+from scipy.linalg import solve_continuous_lyapunov
 from scipy.optimize import minimize_scalar
 
 from nanoctl._blas import with_single_threaded_blas
@@ -31,9 +31,9 @@ from nanoctl.analysis._levelset import (
     level_crossings,
     maximize_over_frequency,
 )
-from nanoctl.analysis.lti import Realization, ResponseEvaluator, matrices
+from nanoctl.analysis.lti import Realization, ResponseEvaluator, bilinear_to_continuous, matrices
 from nanoctl.analysis.scaling import normalize_matrices
-from nanoctl.errors import NotStableError
+from nanoctl.errors import NotStableError, SolverError
 
 __all__ = ["HinfNorm", "h2_norm", "hinf_norm", "linf_norm_matrices"]
 
@@ -217,6 +217,34 @@ def hinf_norm(G: object, *, rtol: float = 1e-10) -> HinfNorm:
     return HinfNorm(value=float(value), peak_frequency_rad_s=float(w))
 
 
+LYAPUNOV_RTOL = 1e-9
+"""Largest relative residual ||A W + W A' + B B'|| / (2 ||A|| ||W|| + ||B B'||) (Frobenius
+norms, on the balanced realisation) with which a Gramian is accepted for an H2 norm."""
+
+
+def _gramian(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """W with A W + W A' + B B' = 0 (A Hurwitz), on A, B balanced by a diagonal similarity
+    first, and the relative residual; None if the solution is not symmetric positive
+    semidefinite to the same accuracy or its residual exceeds :data:`LYAPUNOV_RTOL`."""
+    Z = np.zeros((0, A.shape[0]))
+    Rb, t, _w0, _su, _sy = normalize_matrices(
+        Realization(A, B, Z, np.zeros((0, B.shape[1])), None), time_scale_rad_s=None, io="none"
+    )
+    Ab, Bb = Rb.A, Rb.B
+    BB = Bb @ Bb.T
+    with np.errstate(all="ignore"):
+        W = solve_continuous_lyapunov(Ab, -BB)
+    W = 0.5 * (W + W.T)
+    if not np.all(np.isfinite(W)):
+        return None
+    scale = 2.0 * np.linalg.norm(Ab) * np.linalg.norm(W) + np.linalg.norm(BB)
+    res = float(np.linalg.norm(Ab @ W + W @ Ab.T + BB) / scale) if scale > 0 else 0.0
+    lmin = float(np.linalg.eigvalsh(W)[0]) if W.size else 0.0
+    if res > LYAPUNOV_RTOL or lmin < -LYAPUNOV_RTOL * max(float(np.linalg.norm(W)), 1e-300):
+        return None
+    return t[:, None] * W * t[None, :], res
+
+
 @with_single_threaded_blas
 def h2_norm(G: object) -> float:
     """H2 norm of a stable LTI system.
@@ -243,10 +271,36 @@ def h2_norm(G: object) -> float:
     if R.n == 0:
         return float(np.linalg.norm(R.D)) if R.dt is not None else 0.0
     Rn, _t, w0, su, sy = normalize_matrices(R, io="scalar")
-    if R.dt is None:
-        W = solve_continuous_lyapunov(Rn.A, -Rn.B @ Rn.B.T)
-        tr = np.trace(Rn.C @ W @ Rn.C.T)
+    A, B, C, D = Rn.A, Rn.B, Rn.C, Rn.D
+    if R.dt is not None:
+        # the Stein equation A W A' - W + B B' = 0 is the Lyapunov equation of the bilinear
+        # image, Ac W + W Ac' + Bc Bc' = 0 with the same W (Ac = (A + I)^-1 (A - I),
+        # Bc = sqrt(2) (A + I)^-1 B): solved by Bartels-Stewart instead of scipy's
+        # Kronecker-product 'direct' method, which is singular to working precision for
+        # poles next to z = 1 (measured: trace -2.6e31 for a fast-sampled system whose H2
+        # norm is 4715.14)
+        A, B, Cc, _Dc = bilinear_to_continuous(A, B, C, D)
+        # dual: A' Wo A - Wo + C'C = 0 maps to Ac' Wo + Wo Ac + Cc' Cc = 0
+        Bo, Bt = Cc.T, Rn.B
     else:
-        W = solve_discrete_lyapunov(Rn.A, Rn.B @ Rn.B.T)
-        tr = np.trace(Rn.C @ W @ Rn.C.T + Rn.D @ Rn.D.T)
-    return float(np.sqrt(max(tr, 0.0)) * np.sqrt(w0) * sy[0] / su[0])
+        Bo, Bt = C.T, B
+    # the controllability Gramian, else the observability Gramian (the dual equation); the
+    # trace is a sum of squares, so a negative or non-finite one is an error, never clipped
+    sol = _gramian(A, B)
+    if sol is not None:
+        tr = float(np.trace(C @ sol[0] @ C.T))
+    else:
+        solo = _gramian(A.T, Bo)
+        if solo is None:
+            raise SolverError(
+                "H2 norm: neither Gramian of the balanced realisation solves its Lyapunov "
+                f"equation to a relative residual of {LYAPUNOV_RTOL:g} (the system is too "
+                "ill-conditioned for float64; try a better-conditioned realisation, e.g. a "
+                "minimal one or a modal form)"
+            )
+        tr = float(np.trace(Bt.T @ solo[0] @ Bt))
+    if R.dt is not None:
+        tr += float(np.sum(D * D))
+    if not np.isfinite(tr) or tr < 0.0:
+        raise SolverError(f"H2 norm: the Gramian trace is {tr:g} (negative or not finite)")
+    return float(np.sqrt(tr) * np.sqrt(w0) * sy[0] / su[0])
