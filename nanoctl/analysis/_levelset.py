@@ -29,8 +29,9 @@ from nanoctl.analysis import _memo
 
 _DGGEV = get_lapack_funcs("ggev", dtype=np.float64)
 
-LocalMax = Callable[[float, float, float], "tuple[float, float] | None"]
-"""``local_max(lo, hi, xatol)``: (w, f(w)) of a local maximum of f on [lo, hi], or None."""
+LocalMax = Callable[[float, float, float, float], "tuple[float, float] | None"]
+"""``local_max(lo, hi, xatol, centre)``: (w, f(w)) of a local maximum of f on [lo, hi], or
+None; ``centre`` is the best frequency so far (the search may measure its steps from it)."""
 
 __all__ = [
     "SingularPencilError",
@@ -249,7 +250,7 @@ def maximize_over_frequency(
     rtol, atol : float
         The result is within ``rtol * |sup| + atol`` of the supremum.
     local_max : callable, optional
-        ``local_max(lo, hi, xatol) -> (w, f(w))``: a bounded local maximisation of f (the
+        ``local_max(lo, hi, xatol, centre) -> (w, f(w))``: a bounded local maximisation of f (the
         same function, e.g. compiled); default scipy's bounded ``minimize_scalar`` on f.
 
     Returns
@@ -302,14 +303,17 @@ def maximize_over_frequency(
 def _scipy_local_max(
     f: Callable[[np.ndarray], np.ndarray],
 ) -> LocalMax:
-    def local_max(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
+    def local_max(lo: float, hi: float, xatol: float, centre: float) -> tuple[float, float] | None:
+        # on the offset from the centre: scipy's tolerance sqrt(eps) |x| is then relative
+        # to the distance from it (a peak narrower than 1.5e-8 relative is resolved)
+        c = min(max(centre, lo), hi)
         res = minimize_scalar(
-            lambda x: -float(f(np.array([x]))[0]),
-            bounds=(lo, hi),
+            lambda x: -float(f(np.array([c + x]))[0]),
+            bounds=(lo - c, hi - c),
             method="bounded",
             options={"xatol": xatol},
         )
-        return (float(res.x), float(-res.fun)) if res.success else None
+        return (float(c + res.x), float(-res.fun)) if res.success else None
 
     return local_max
 
@@ -324,7 +328,7 @@ def _polish(
     """The maximum of f in ``bracket`` by a bounded scalar search, kept only if it improves
     on ``best`` (attained at ``w_best``)."""
     search = local_max if local_max is not None else _scipy_local_max(f)
-    found = search(bracket[0], bracket[1], 1e-14 * max(1.0, abs(w_best)))
+    found = search(bracket[0], bracket[1], 1e-15 * max(1.0, abs(w_best)), w_best)
     if found is not None and found[1] > best:
         return found[1], found[0]
     return best, w_best

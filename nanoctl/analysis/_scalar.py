@@ -372,19 +372,26 @@ def refine_root(
 def fminbound(
     kind: int,
     sys: Siso,
+    shift: float,
     x1: float,
     x2: float,
     xatol: float,
     maxfun: int,
 ) -> tuple[float, float, int]:
-    """Minimum of ``value(kind, ...)`` on [x1, x2] by scipy's bounded Brent method:
-    (x, f(x), status) with status 0 converged, 1 ``maxfun`` reached, 2 NaN met."""
+    """Minimum of ``value(kind, ..., shift + x)`` over x in [x1, x2] by scipy's bounded
+    Brent method: (x, f, status) with status 0 converged, 1 ``maxfun`` reached, 2 NaN met.
+
+    The search runs on the offset x from ``shift`` (a frequency next to the minimum): its
+    tolerance sqrt(eps) |x| + xatol / 3 is then relative to the distance from ``shift``, not
+    to the frequency itself. On w directly it could not resolve a peak narrower than
+    1.5e-8 relative (measured: a mode of an SI mass-spring chain with damping ratio 5e-14,
+    whose peak is 5e-14 wide, polished to 1.2e-4 below its height)."""
     a, bb = x1, x2
     fulc = a + _GOLDEN * (bb - a)
     nfc, xf = fulc, fulc
     rat = e = 0.0
     x = xf
-    fx = value(kind, sys, x)
+    fx = value(kind, sys, shift + x)
     num = 1
     fu = np.inf
     ffulc = fnfc = fx
@@ -418,7 +425,7 @@ def fminbound(
             rat = _GOLDEN * e
         si = np.sign(rat) + (1.0 if rat == 0 else 0.0)
         x = xf + si * max(abs(rat), tol1)
-        fu = value(kind, sys, x)
+        fu = value(kind, sys, shift + x)
         num += 1
         if fu <= fx:
             if x >= xf:
@@ -449,13 +456,18 @@ def fminbound(
     return xf, fx, flag
 
 
-def local_max(kind: int, sys: Siso) -> Callable[[float, float, float], tuple[float, float] | None]:
+def local_max(
+    kind: int, sys: Siso
+) -> Callable[[float, float, float, float], tuple[float, float] | None]:
     """The bounded local maximisation of -``value(kind, sys, w)`` (|L| for ``NEG_ABS``,
     -Re L for ``REAL``) that :func:`nanoctl.analysis._levelset.maximize_over_frequency`
-    takes as ``local_max``: (w, maximum) or None when the search did not converge."""
+    takes as ``local_max``: ``search(lo, hi, xatol, centre)`` -> (w, maximum) or None when
+    the search did not converge; it runs on the offset from ``centre`` (the best frequency
+    so far, see :func:`fminbound`)."""
 
-    def search(lo: float, hi: float, xatol: float) -> tuple[float, float] | None:
-        x, fx, flag = fminbound(kind, sys, lo, hi, xatol, 500)
-        return (float(x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
+    def search(lo: float, hi: float, xatol: float, centre: float) -> tuple[float, float] | None:
+        c = min(max(centre, lo), hi)
+        x, fx, flag = fminbound(kind, sys, c, lo - c, hi - c, xatol, 500)
+        return (float(c + x), float(-fx)) if flag == 0 and np.isfinite(fx) else None
 
     return search

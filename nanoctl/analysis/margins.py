@@ -39,6 +39,7 @@ from nanoctl.analysis._levelset import (
     imaginary_axis_frequencies,
     popov_pencil_zeros,
 )
+from nanoctl.analysis._stability import pole_stability
 from nanoctl.analysis.lti import Realization, close_other_loops, matrices
 from nanoctl.analysis.norms import linf_norm_matrices
 from nanoctl.analysis.scaling import normalize_matrices
@@ -129,8 +130,10 @@ class Margins:
         Every gain crossover, by increasing frequency.
     phase_crossovers : tuple of PhaseCrossover
         Every -180 degree phase crossover, by increasing frequency.
-    closed_loop_stable : bool
-        Whether the closed loop (1 + L)^-1 is stable (internally, for this realisation).
+    closed_loop_stable : bool or None
+        Whether the closed loop (1 + L)^-1 is stable (internally, for this realisation);
+        None when a closed-loop pole lies within its rounding error of the stability
+        boundary, so that float64 cannot decide.
     dt : float or None
         Sample period in s of a discrete loop, None for continuous time.
     """
@@ -145,7 +148,7 @@ class Margins:
     sm_frequency_rad_s: float
     gain_crossovers: tuple[GainCrossover, ...]
     phase_crossovers: tuple[PhaseCrossover, ...]
-    closed_loop_stable: bool
+    closed_loop_stable: bool | None
     dt: float | None
 
     @property
@@ -162,7 +165,10 @@ class Margins:
             + (f" ({self.delay_margin_samples:.4g} samples)" if self.dt is not None else ""),
             f"stability margin {self.stability_margin:.6g} at {self.sm_frequency_rad_s:.6g} rad/s",
             f"{len(self.gain_crossovers)} gain and {len(self.phase_crossovers)} phase "
-            f"crossovers; closed loop {'stable' if self.closed_loop_stable else 'UNSTABLE'}",
+            f"crossovers; closed loop "
+            + {True: "stable", False: "UNSTABLE", None: "stability undetermined"}[
+                self.closed_loop_stable
+            ],
         ]
         return "\n".join(lines)
 
@@ -383,17 +389,17 @@ def _wrap180(x: float) -> float:
     return 180.0 if y == -180.0 else y
 
 
-def _closed_loop_stable(R: Realization, discrete: bool) -> bool:
+def _closed_loop_stable(R: Realization, discrete: bool) -> bool | None:
+    """Whether (1 + L)^-1 is stable: proved True or False, or None when a closed-loop pole
+    lies within its rounding error of the stability boundary (see
+    :mod:`nanoctl.analysis._stability`)."""
     E = 1.0 + R.D[0, 0]
     if E == 0.0:
         return False
     Acl = R.A - R.B @ R.C / E
     if Acl.shape[0] == 0:
         return True
-    lam = _memo.eigvals(Acl)
-    if discrete:
-        return bool(np.all(np.abs(lam) < 1.0 - 1e-13))
-    return bool(np.all(lam.real < -1e-13 * np.maximum(1.0, np.abs(lam))))
+    return pole_stability(Acl, discrete).stable
 
 
 def _stability_margin(R: Realization) -> tuple[float, float]:

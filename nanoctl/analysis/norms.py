@@ -23,7 +23,7 @@ from scipy.linalg import solve_continuous_lyapunov
 from scipy.optimize import minimize_scalar
 
 from nanoctl._blas import with_single_threaded_blas
-from nanoctl.analysis import _memo, _scalar
+from nanoctl.analysis import _scalar
 from nanoctl.analysis._freqmap import continuous_view
 from nanoctl.analysis._json import jsonable
 from nanoctl.analysis._levelset import (
@@ -31,6 +31,7 @@ from nanoctl.analysis._levelset import (
     level_crossings,
     maximize_over_frequency,
 )
+from nanoctl.analysis._stability import pole_stability
 from nanoctl.analysis.lti import Realization, ResponseEvaluator, bilinear_to_continuous, matrices
 from nanoctl.analysis.scaling import normalize_matrices
 from nanoctl.errors import NotStableError, SolverError
@@ -127,10 +128,10 @@ def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
         best_w, best = w, -_scalar.value(_scalar.NEG_ABS, sys, w) * gain
         if hi > lo:
             x, fx, _flag = _scalar.fminbound(
-                _scalar.NEG_ABS, sys, lo, hi, 1e-15 * max(w, 1e-300), 500
+                _scalar.NEG_ABS, sys, w, lo - w, hi - w, 4e-16 * max(w, 1e-300), 500
             )
             if -fx * gain > best:
-                best_w, best = float(x), float(-fx * gain)
+                best_w, best = float(w + x), float(-fx * gain)
         # an exactly singular (z I - A) (the solve's LinAlgError of the MIMO path)
         return (best, best_w) if np.isfinite(best) else (value, w)
 
@@ -146,14 +147,16 @@ def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
     try:
         best_w, best = w, sig(w)
         if hi > lo:
+            # on the offset from w (see _scalar.fminbound: the tolerance is then relative
+            # to the distance from w)
             res = minimize_scalar(
-                lambda x: -sig(x),
-                bounds=(lo, hi),
+                lambda x: -sig(w + x),
+                bounds=(lo - w, hi - w),
                 method="bounded",
-                options={"xatol": 1e-15 * max(w, 1e-300)},
+                options={"xatol": 4e-16 * max(w, 1e-300)},
             )
             if -res.fun > best:
-                best_w, best = float(res.x), float(-res.fun)
+                best_w, best = float(w + res.x), float(-res.fun)
     except np.linalg.LinAlgError:
         return value, w
     return best, best_w
@@ -172,20 +175,14 @@ def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, floa
 
 
 def _check_stable(R: Realization, what: str) -> None:
+    """Raise NotStableError unless every pole is proved inside the stability region
+    (:func:`nanoctl.analysis._stability.pole_stability`: outside, or within its rounding
+    error of the boundary, is refused with the poles that decided it)."""
     if R.n == 0:
         return
-    lam = _memo.eigvals(R.A)
-    if R.dt is None:
-        bad = lam[lam.real >= -1e-13 * np.maximum(1.0, np.abs(lam))]
-        cond = "Re(p) >= 0"
-    else:
-        bad = lam[np.abs(lam) >= 1.0 - 1e-13]
-        cond = "|p| >= 1"
-    if bad.size:
-        raise NotStableError(
-            f"{what} needs a stable system; poles with {cond}: "
-            f"{', '.join(f'{p:.6g}' for p in bad[:6])}"
-        )
+    v = pole_stability(R.A, R.dt is not None)
+    if v.stable is not True:
+        raise NotStableError(f"{what} needs a stable system; {v.reason}")
 
 
 @with_single_threaded_blas
