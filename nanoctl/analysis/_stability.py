@@ -19,9 +19,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import eig, matrix_balance
 
 from nanoctl.analysis import _memo
+from nanoctl.analysis.scaling import _balance
 
 __all__ = ["StabilityVerdict", "pole_stability"]
 
@@ -60,14 +60,20 @@ def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
     empty = np.zeros(0)
     if n == 0:
         return StabilityVerdict(True, empty.astype(complex), empty, "")
-    Ab = matrix_balance(A, permute=False, separate=False)[0]
-    lam, vl, vr = eig(Ab, left=True, right=True)
+    # balanced by powers of two (exact), so that ||Ab|| measures the eigensolver's
+    # backward error; the left eigenvectors are the rows of V^-1 (kappa = inf when V is
+    # numerically singular: a defective eigenvalue, decided only by a clear margin)
+    t = _balance(A, np.zeros((n, 0)), np.zeros((0, n)), "none")[0]
+    Ab = A * t[None, :] / t[:, None]
+    lam, V = np.linalg.eig(Ab)
     if not np.all(np.isfinite(lam)):
         return StabilityVerdict(None, lam, np.full(n, np.inf), "non-finite eigenvalues")
-    dots = np.abs(np.sum(vl.conj() * vr, axis=0))
-    norms = np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0)
-    with np.errstate(divide="ignore"):
-        kappa = np.where(dots > 0, norms / dots, np.inf)
+    try:
+        W = np.linalg.inv(V)
+        kappa = np.linalg.norm(W, axis=1) * np.linalg.norm(V, axis=0)
+    except np.linalg.LinAlgError:
+        kappa = np.full(n, np.inf)
+    kappa = np.where(np.isfinite(kappa), kappa, np.inf)
     delta = SAFETY * np.finfo(float).eps * float(np.linalg.norm(Ab)) * kappa
     margin = (1.0 - np.abs(lam)) if discrete else -lam.real
     inside = margin > delta
