@@ -42,6 +42,7 @@ __all__ = [
     "local_max",
     "refine_root",
     "response",
+    "responses",
     "siso",
     "value",
     "values",
@@ -155,8 +156,8 @@ def _lu_solve(LU: np.ndarray, piv: np.ndarray, r: np.ndarray) -> np.ndarray:  # 
 
 REFINEMENT_STEPS = 4
 """At most this many steps of iterative refinement per evaluation: each gains about
--log10(eps cond) digits on x + xl (twice the working precision); a correction below 1e-30
-of x ends it."""
+-log10(eps cond) digits on x + xl (twice the working precision); it ends when the correction
+is below what the output's accuracy needs (1e-3 eps over the cancellation factor of c x)."""
 
 
 @njit(cache=True, error_model="numpy")
@@ -192,37 +193,48 @@ def response_shifted(
         return complex(np.inf, 0.0)
     x = _lu_solve(M, piv, b.astype(np.complex128))
     xl = np.zeros(n, dtype=np.complex128)  # x is carried as x + xl (twice the precision)
+    # the accuracy x + xl needs: eps of the output, which c x may have cancelled by a
+    # factor F = sum |c_i x_i| / |c x + d| (1e10 in a companion form next to z = 1)
+    xmax, cx, out = 0.0, 0.0, complex(d)
+    for i in range(n):
+        xmax = max(xmax, abs(x[i]))
+        cx += abs(c[i]) * abs(x[i])
+        out += c[i] * x[i]
+    if not np.isfinite(xmax):
+        return complex(np.inf, 0.0)
+    F = cx / abs(out) if abs(out) > 0.0 else 1e300
+    tol = 1e-3 * 2.220446049250313e-16 / max(F, 1.0)
     er, ei = e.real, e.imag
     r = np.empty(n, dtype=np.complex128)
     for _ in range(REFINEMENT_STEPS):
-        # r = b - (z0 + e) (x + xl) + A (x + xl), each component in Dot2
+        # r = b - (z0 + e) (x + xl) + A (x + xl) in Dot2; the products with the low part xl
+        # (about eps |x|) are plain: their rounding is of order eps^2 |x|
         for i in range(n):
-            pr, sr, pi_, si = b[i], 0.0, 0.0, 0.0
-            for xr, xi in ((x[i].real, x[i].imag), (xl[i].real, xl[i].imag)):
-                pr, sr = _dot2_add(pr, sr, -z0, xr)
-                pr, sr = _dot2_add(pr, sr, -er, xr)
-                pr, sr = _dot2_add(pr, sr, ei, xi)
-                pi_, si = _dot2_add(pi_, si, -z0, xi)
-                pi_, si = _dot2_add(pi_, si, -er, xi)
-                pi_, si = _dot2_add(pi_, si, -ei, xr)
+            xr, xi = x[i].real, x[i].imag
+            lr_, li_ = xl[i].real, xl[i].imag
+            pr, sr = b[i], -(z0 + er) * lr_ + ei * li_
+            pi_, si = 0.0, -(z0 + er) * li_ - ei * lr_
+            pr, sr = _dot2_add(pr, sr, -z0, xr)
+            pr, sr = _dot2_add(pr, sr, -er, xr)
+            pr, sr = _dot2_add(pr, sr, ei, xi)
+            pi_, si = _dot2_add(pi_, si, -z0, xi)
+            pi_, si = _dot2_add(pi_, si, -er, xi)
+            pi_, si = _dot2_add(pi_, si, -ei, xr)
             for j in range(n):
                 a = A[i, j]
                 if a != 0.0:
-                    pr, sr = _dot2_add(pr, sr, a, x[j].real)
-                    pr, sr = _dot2_add(pr, sr, a, xl[j].real)
-                    pi_, si = _dot2_add(pi_, si, a, x[j].imag)
-                    pi_, si = _dot2_add(pi_, si, a, xl[j].imag)
+                    pr, sr = _dot2_add(pr, sr + a * xl[j].real, a, x[j].real)
+                    pi_, si = _dot2_add(pi_, si + a * xl[j].imag, a, x[j].imag)
             r[i] = complex(pr + sr, pi_ + si)
         dx = _lu_solve(M, piv, r)
-        small = True
+        dmax = 0.0
         for i in range(n):
             # x + (xl + dx) renormalised into a high and a low part
             hr, lr = _two_sum(x[i].real, xl[i].real + dx[i].real)
             hi, li = _two_sum(x[i].imag, xl[i].imag + dx[i].imag)
             x[i], xl[i] = complex(hr, hi), complex(lr, li)
-            if abs(dx[i]) > 1e-30 * abs(x[i]):
-                small = False
-        if small:
+            dmax = max(dmax, abs(dx[i]))
+        if not dmax > tol * xmax:  # converged (or NaN: left to the caller's checks)
             break
     if not np.isfinite(z):
         return complex(np.inf, 0.0)
@@ -272,6 +284,15 @@ def value(kind: int, sys: Siso, w: float) -> float:
     if kind == REAL:
         return v.real
     return -a
+
+
+@njit(cache=True, error_model="numpy")
+def responses(sys: Siso, ws: np.ndarray) -> np.ndarray:
+    """:func:`at` at each frequency of ``ws`` (rad/s), complex."""
+    out = np.empty(ws.size, dtype=np.complex128)
+    for i in range(ws.size):
+        out[i] = at(sys, ws[i])
+    return out
 
 
 @njit(cache=True, error_model="numpy")

@@ -202,6 +202,10 @@ class _Reference:
     def __call__(self, w: float) -> complex:
         return complex(_scalar.at(self._sys, float(w)))
 
+    def responses(self, ws: np.ndarray) -> np.ndarray:
+        """L at each physical frequency of ``ws`` (rad/s), complex."""
+        return _scalar.responses(self._sys, np.ascontiguousarray(ws, dtype=float))
+
     def values(self, kind: int, ws: np.ndarray) -> np.ndarray:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at each w."""
         return _scalar.values(kind, self._sys, np.ascontiguousarray(ws, dtype=float))
@@ -337,10 +341,14 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
 
 
 def _crossings(
-    view: ContinuousView, ref: _Reference, kind: str, probes0: np.ndarray
+    view: ContinuousView,
+    ref: _Reference,
+    kind: str,
+    probes: np.ndarray,
+    probe_values: np.ndarray,
 ) -> list[float]:
     """Every crossing of the kind (rad/s), refined and checked on the reference;
-    ``probes0``: :func:`_probe_frequencies` of the view."""
+    ``probes``: :func:`_probe_frequencies` of the view, ``probe_values`` L there."""
     k = _scalar.GAIN if kind == "gain" else _scalar.PHASE
 
     if kind == "gain":
@@ -368,13 +376,20 @@ def _crossings(
         found = _dedupe(found)
         # completion: a sign change of f between probes with no crossing found between
         # them reveals a missed crossing; locate it by bracketing
-        fc = np.asarray(found, dtype=float)
-        probes = np.unique(np.concatenate([probes0, fc * (1 - 1e-7), fc * (1 + 1e-7)]))
-        vals = ref.values(k, probes)
+        # (each crossing found gets probes just beside it, so that a second crossing in
+        # the same interval shows as a sign change of its own)
+        fc = np.asarray(_dedupe(found), dtype=float)
+        near = np.concatenate([fc * (1 - 1e-7), fc * (1 + 1e-7)])
+        ws = np.concatenate([probes, near])
+        lv = np.concatenate([probe_values, ref.responses(near)])
+        order = np.argsort(ws, kind="stable")
+        ws, lv = ws[order], lv[order]
+        a_ = np.abs(lv)
+        vals = np.log(a_) if kind == "gain" else lv.imag / a_
         fin = np.isfinite(vals)
         change = fin[:-1] & fin[1:] & (np.sign(vals[:-1]) != np.sign(vals[1:]))
         for i in np.flatnonzero(change):
-            a, b = float(probes[i]), float(probes[i + 1])
+            a, b = float(ws[i]), float(ws[i + 1])
             if np.any((fc > a) & (fc < b)):
                 continue
             r = ref.root(k, a, b)
@@ -445,7 +460,9 @@ def _margins_siso(
     ref = _Reference(R)
     gcs: list[GainCrossover] = []
     probes = _probe_frequencies(view) if (gain or phase) else np.zeros(0)
-    for w in _crossings(view, ref, "gain", probes) if gain else ():
+    with np.errstate(all="ignore"):
+        lp = ref.responses(probes)
+    for w in _crossings(view, ref, "gain", probes, lp) if gain else ():
         ph = float(np.degrees(np.angle(ref(w))))
         pm = _wrap180(180.0 + ph)
         dm = np.radians(pm % 360.0) / w if w > 0 else np.inf
@@ -457,7 +474,7 @@ def _margins_siso(
         Lw = ref(w)
         if np.isfinite(Lw) and Lw.real < 0 and abs(Lw.imag) <= _CHECK_TOL * abs(Lw):
             pcs.append(_phase_crossover(float(w), abs(Lw)))
-    for w in _crossings(view, ref, "phase", probes) if phase else ():
+    for w in _crossings(view, ref, "phase", probes, lp) if phase else ():
         Lw = ref(w)
         if Lw.real < 0 and w < w_end * (1 - 1e-12):
             pcs.append(_phase_crossover(float(w), abs(Lw)))
