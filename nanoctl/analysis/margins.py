@@ -283,27 +283,27 @@ def _view_zeros(view: ContinuousView) -> np.ndarray:
         return np.zeros(0, dtype=complex)
 
 
-def _bandwidth_probes(roots: np.ndarray) -> list[np.ndarray]:
+def _bandwidth_probes(roots: np.ndarray) -> np.ndarray:
     """Normalised frequencies around each lightly damped root r = -zeta wn + j wd: wd and wn,
-    and wn (1 +- zeta 2^k) for k = 0, 1, ... while zeta 2^k < 1/2 (and 8 zeta for a
-    well-damped root). Near a resonance or an antiresonance |L| and the phase change over a
-    band of relative width ~zeta; two crossings inside one such band would be between two
-    probes of a coarser grid, with the same sign at both, and stay unseen."""
-    out: list[np.ndarray] = []
-    for r in roots:
-        wn = abs(r)
-        if not np.isfinite(wn) or wn == 0.0:
-            continue
-        wd = abs(r.imag)
-        zeta = min(abs(r.real) / wn, 1.0)
-        out.append(np.array([wn, wd]))
-        if wd == 0.0:
-            continue
-        zeta = max(zeta, 1e-15)
-        k = np.arange(max(int(np.ceil(np.log2(0.5 / zeta))), 1) + 1)
-        d = np.minimum(zeta * np.exp2(k), 0.9)
-        out.append(wn * np.concatenate([1.0 - d, 1.0 + d]))
-    return out
+    and wn (1 +- zeta 2^k) for k = 0, 1, ... while zeta 2^k < 1/2 (at least k = 0, 1).
+    Near a resonance or an antiresonance |L| and the phase change over a band of relative
+    width ~zeta; two crossings inside one such band would be between two probes of a
+    coarser grid, with the same sign at both, and stay unseen."""
+    wn = np.abs(roots)
+    keep = np.isfinite(wn) & (wn > 0)
+    roots, wn = roots[keep], wn[keep]
+    wd = np.abs(roots.imag)
+    out = [wn, wd]
+    osc = wd > 0
+    if np.any(osc):
+        zeta = np.clip(np.abs(roots.real[osc]) / wn[osc], 1e-15, 1.0)
+        kmax = int(max(np.ceil(np.log2(0.5 / zeta.min())), 1))
+        d = np.minimum(zeta[:, None] * np.exp2(np.arange(kmax + 1))[None, :], 0.9)
+        d = np.where(d <= np.maximum(0.5, 2.0 * zeta[:, None]), d, np.nan)
+        w = wn[osc][:, None]
+        out += [(w * (1.0 - d)).ravel(), (w * (1.0 + d)).ravel()]
+    w = np.concatenate(out)
+    return w[np.isfinite(w)]
 
 
 def _probe_frequencies(view: ContinuousView) -> np.ndarray:
@@ -327,7 +327,7 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
     hi *= 1e4
     k = max(int(np.ceil(np.log10(hi / lo) * PROBES_PER_DECADE)), 1)
     parts = [np.logspace(np.log10(lo), np.log10(hi), k + 1)]
-    parts += _bandwidth_probes(roots[mods > 1e-8 * max(1.0, big)])
+    parts.append(_bandwidth_probes(roots[mods > 1e-8 * max(1.0, big)]))
     w = np.concatenate(parts)
     w = w[np.isfinite(w) & (w > 0)]
     if view.dt is not None:
