@@ -261,26 +261,28 @@ def maximize_over_frequency(
     """
     w = np.asarray(candidates, dtype=float)
     vals = f(w) if w.size else np.zeros(0)
-    if vals.size and np.max(vals) > value_at_infinity:
-        i = int(np.argmax(vals))
-        best, w_best = float(vals[i]), float(w[i])
-    else:
-        best, w_best = float(value_at_infinity), np.inf
-    # the grid's best value starts the search (fewer level-set steps from a higher level)
-    # and guards it (see _completion_grid)
+    best, w_best = float(value_at_infinity), np.inf
+    # the grid guards the search (see _completion_grid); with the candidates it gives the
+    # starting peak, which is polished *before* the level-set steps: the first level then
+    # lies above the true peak and one Hamiltonian eigenvalue problem proves it (three to
+    # six when the steps start from a sampled value)
     grid = _completion_grid(w)
     with np.errstate(all="ignore"):
         gvals = np.asarray(f(grid), dtype=float) if grid.size else grid
-    from_grid: tuple[float, float] | None = None
-    if gvals.size and np.any(np.isfinite(gvals)):
-        k = int(np.nanargmax(gvals))
-        # beyond the search's own accuracy only: a grid value that exceeds the limit at
-        # infinity by rounding must not replace it
-        if gvals[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
-            best, w_best = float(gvals[k]), float(grid[k])
-            a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-            from_grid = (float(min(a, b)), float(max(a, b)))
+    ws = np.concatenate([w, grid])
+    fs = np.concatenate([np.asarray(vals, dtype=float), gvals])
     bracket: tuple[float, float] | None = None
+    if fs.size and np.any(np.isfinite(fs)):
+        k = int(np.nanargmax(fs))
+        # beyond the search's own accuracy only: a sampled value that exceeds the limit at
+        # infinity by rounding must not replace it
+        if fs[k] > best + 10.0 * (rtol * abs(best) + atol) + 1e-300:
+            best, w_best = float(fs[k]), float(ws[k])
+            order = np.argsort(ws, kind="stable")
+            pos = int(np.flatnonzero(order == k)[0])
+            a, b = ws[order[max(pos - 1, 0)]], ws[order[min(pos + 1, ws.size - 1)]]
+            if b > a:
+                best, w_best = _polish(f, (float(a), float(b)), best, w_best, local_max)
     for _ in range(max_iter):
         level = best + 2.0 * (rtol * abs(best) + atol) + 1e-300
         xs = crossings(level)
@@ -293,8 +295,6 @@ def maximize_over_frequency(
             break
         best, w_best = float(v[j]), float(mids[j])
         bracket = (float(xs[j]), float(xs[j + 1]))
-    if bracket is None:
-        bracket = from_grid  # the peak is the grid's: refine it between its neighbours
     if bracket is not None and np.isfinite(w_best) and bracket[1] > bracket[0]:
         best, w_best = _polish(f, bracket, best, w_best, local_max)
     return best, w_best
