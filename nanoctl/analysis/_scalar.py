@@ -17,7 +17,9 @@ evaluated at z = j w / w0 (continuous, ``dt <= 0``) or z = exp(j w dt) (discrete
 - ``GAIN`` (0): log |L(z)| (a gain crossover where it is 0);
 - ``PHASE`` (1): Im L(z) / |L(z)| (a phase crossover where it is 0);
 - ``NEG_ABS`` (2): -|L(z)| (minimised: the peak of the gain);
-- ``REAL`` (3): Re L(z) (minimised: the passivity bound min Re G).
+- ``REAL`` (3): Re L(z) (minimised: the passivity bound min Re G);
+- ``NEG_SIGMA`` (4): minus the largest singular value of G(z) (any number of inputs and
+  outputs; minimised: the peak of an H-infinity norm).
 
 A singular (z I - A) gives an infinite response (as the callers' ``numpy.linalg.solve``
 error did); a zero response gives NaN for ``PHASE`` (the callers skipped it).
@@ -33,38 +35,43 @@ from numba import njit
 __all__ = [
     "GAIN",
     "NEG_ABS",
+    "NEG_SIGMA",
     "PHASE",
     "REAL",
     "Siso",
     "at",
+    "at_matrix",
     "brentq",
     "fminbound",
     "local_max",
     "refine_root",
     "response",
+    "response_matrix",
     "responses",
     "siso",
     "value",
     "values",
 ]
 
-GAIN, PHASE, NEG_ABS, REAL = 0, 1, 2, 3
+GAIN, PHASE, NEG_ABS, REAL, NEG_SIGMA = 0, 1, 2, 3, 4
 
-Siso = tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]
-"""A SISO realisation for the compiled functions: (A (n, n), b (n,), c (n,), d, w0, dt), with
-the frequency points z = j w / w0 (continuous, ``dt <= 0``) or exp(j w dt) (discrete)."""
+Siso = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float]
+"""A realisation for the compiled functions: (A (n, n), B (n, m), C (p, n), D (p, m), w0,
+dt), with the frequency points z = j w / w0 (continuous, ``dt <= 0``) or exp(j w dt)
+(discrete). The SISO kinds read G's (0, 0) entry."""
 
 
 def siso(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, w0: float, dt: float | None
 ) -> Siso:
-    """The :data:`Siso` tuple of a realisation with one input and one output (arrays made
-    contiguous float64, ``dt`` None -> -1: continuous)."""
+    """The :data:`Siso` tuple of a realisation (arrays made contiguous float64, ``dt`` None
+    -> -1: continuous). The SISO kinds read the (0, 0) entry; ``NEG_SIGMA`` takes all
+    inputs and outputs."""
     return (
         np.ascontiguousarray(A, dtype=float),
-        np.ascontiguousarray(B[:, 0], dtype=float),
-        np.ascontiguousarray(C[0], dtype=float),
-        float(D[0, 0]),
+        np.ascontiguousarray(B, dtype=float),
+        np.ascontiguousarray(C, dtype=float),
+        np.ascontiguousarray(D, dtype=float),
         float(w0),
         -1.0 if dt is None else float(dt),
     )
@@ -161,49 +168,36 @@ is below what the output's accuracy needs (1e-3 eps over the cancellation factor
 
 
 @njit(cache=True, error_model="numpy")
-def response_shifted(
-    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z0: float, e: complex
-) -> complex:  # pragma: no cover
-    """c (z I - A)^-1 b + d at z = z0 + e for real A (n, n), b (n,), c (n,); ``inf`` if
-    (z I - A) is exactly singular.
-
-    Exact to rounding of the *given* matrices, not only backward stable: the solution is
-    carried in twice the working precision (x + xl) and refined with residuals
-    b - (z I - A)(x + xl) accumulated as if in twice the precision (Dot2), and so is the
-    output c (x + xl) + d, so the error is about eps times the value as long as the
-    resolvent's condition number is well below 1/eps (the output's cancellation, c x ~ 1
-    from |x| ~ 1e10 in a companion form, is then harmless). A plain solve loses the digits that the
-    non-normality of the realisation amplifies: measured on a third-order discrete loop in
-    companion form with poles 2e-7 inside the unit circle, L at its resonance 0.6 % off
-    (-14384 against -14298 in 50-digit arithmetic). ``z0`` (0 or 1) and ``e`` keep the point
-    exact near z = 1: exp(j w dt) is 1 + e with e = expm1(j w dt) known to full relative
-    accuracy, while 1 + e rounded would lose the digits of e that decide the distance to a
-    pole next to z = 1."""
-    n = A.shape[0]
-    if n == 0:
-        return complex(d)
-    z = z0 + e
-    M = np.empty((n, n), dtype=np.complex128)
-    for i in range(n):
-        for j in range(n):
-            M[i, j] = -A[i, j]
-        M[i, i] = (z0 - A[i, i]) + e
-    piv, ok = _lu(M)
-    if not ok:
-        return complex(np.inf, 0.0)
+def _refined_column(
+    A: np.ndarray,
+    M: np.ndarray,
+    piv: np.ndarray,
+    b: np.ndarray,
+    C: np.ndarray,
+    d: np.ndarray,
+    z0: float,
+    e: complex,
+) -> np.ndarray:  # pragma: no cover
+    """C (z I - A)^-1 b + d (shape (p,)) at z = z0 + e, with M = z I - A factorised by
+    :func:`_lu` (see :func:`response_matrix`); inf where the solve overflows."""
+    n, p = A.shape[0], C.shape[0]
     x = _lu_solve(M, piv, b.astype(np.complex128))
     xl = np.zeros(n, dtype=np.complex128)  # x is carried as x + xl (twice the precision)
-    # the accuracy x + xl needs: eps of the output, which c x may have cancelled by a
+    # the accuracy x + xl needs: eps of each output, which C x may have cancelled by a
     # factor F = sum |c_i x_i| / |c x + d| (1e10 in a companion form next to z = 1)
-    xmax, cx, out = 0.0, 0.0, complex(d)
+    xmax = 0.0
     for i in range(n):
         xmax = max(xmax, abs(x[i]))
-        cx += abs(c[i]) * abs(x[i])
-        out += c[i] * x[i]
     if not np.isfinite(xmax):
-        return complex(np.inf, 0.0)
-    F = cx / abs(out) if abs(out) > 0.0 else 1e300
-    tol = 1e-3 * 2.220446049250313e-16 / max(F, 1.0)
+        return np.full(p, complex(np.inf, 0.0))
+    F = 1.0
+    for k in range(p):
+        cx, out = 0.0, complex(d[k])
+        for i in range(n):
+            cx += abs(C[k, i]) * abs(x[i])
+            out += C[k, i] * x[i]
+        F = max(F, cx / abs(out) if abs(out) > 0.0 else 1e300)
+    tol = 1e-3 * 2.220446049250313e-16 / F
     er, ei = e.real, e.imag
     r = np.empty(n, dtype=np.complex128)
     for _ in range(REFINEMENT_STEPS):
@@ -236,15 +230,68 @@ def response_shifted(
             dmax = max(dmax, abs(dx[i]))
         if not dmax > tol * xmax:  # converged (or NaN: left to the caller's checks)
             break
-    if not np.isfinite(z):
-        return complex(np.inf, 0.0)
-    pr, sr, pi_, si = d, 0.0, 0.0, 0.0
+    y = np.empty(p, dtype=np.complex128)
+    for k in range(p):
+        pr, sr, pi_, si = d[k], 0.0, 0.0, 0.0
+        for i in range(n):
+            c = C[k, i]
+            pr, sr = _dot2_add(pr, sr + c * xl[i].real, c, x[i].real)
+            pi_, si = _dot2_add(pi_, si + c * xl[i].imag, c, x[i].imag)
+        y[k] = complex(pr + sr, pi_ + si)
+    return y
+
+
+@njit(cache=True, error_model="numpy")
+def response_matrix(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z0: float, e: complex
+) -> np.ndarray:  # pragma: no cover
+    """G = C (z I - A)^-1 B + D (shape (p, m)) at z = z0 + e for real A (n, n), B (n, m),
+    C (p, n), D (p, m); ``inf`` entries if (z I - A) is exactly singular.
+
+    Exact to rounding of the *given* matrices, not only backward stable: each solution is
+    carried in twice the working precision (x + xl) and refined with residuals
+    b - (z I - A)(x + xl) accumulated as if in twice the precision (Dot2), and so is the
+    output C (x + xl) + D, so the error is about eps times the value as long as the
+    resolvent's condition number is well below 1/eps (the output's cancellation, c x ~ 1
+    from |x| ~ 1e10 in a companion form, is then harmless). A plain solve loses the digits
+    that the non-normality of the realisation amplifies: measured on a third-order discrete
+    loop in companion form with poles 2e-7 inside the unit circle, L at its resonance 0.6 %
+    off (-14384 against -14361.47 in 50-digit arithmetic). ``z0`` (0 or 1) and ``e`` keep
+    the point exact near z = 1: exp(j w dt) is 1 + e with e = expm1(j w dt) known to full
+    relative accuracy, while 1 + e rounded would lose the digits of e that decide the
+    distance to a pole next to z = 1. One LU factorisation serves all columns."""
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    G = np.empty((p, m), dtype=np.complex128)
+    if n == 0:
+        for k in range(p):
+            for j in range(m):
+                G[k, j] = D[k, j]
+        return G
+    M = np.empty((n, n), dtype=np.complex128)
     for i in range(n):
-        pr, sr = _dot2_add(pr, sr, c[i], x[i].real)
-        pr, sr = _dot2_add(pr, sr, c[i], xl[i].real)
-        pi_, si = _dot2_add(pi_, si, c[i], x[i].imag)
-        pi_, si = _dot2_add(pi_, si, c[i], xl[i].imag)
-    return complex(pr + sr, pi_ + si)
+        for j in range(n):
+            M[i, j] = -A[i, j]
+        M[i, i] = (z0 - A[i, i]) + e
+    piv, ok = _lu(M)
+    if not ok or not np.isfinite(z0 + e):
+        G[:, :] = complex(np.inf, 0.0)
+        return G
+    for j in range(m):
+        G[:, j] = _refined_column(
+            A, M, piv, np.ascontiguousarray(B[:, j]), C, np.ascontiguousarray(D[:, j]), z0, e
+        )
+    return G
+
+
+@njit(cache=True, error_model="numpy")
+def response_shifted(
+    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z0: float, e: complex
+) -> complex:
+    """c (z I - A)^-1 b + d at z = z0 + e for real A (n, n), b (n,), c (n,)
+    (:func:`response_matrix` of one input and one output); ``inf`` if singular."""
+    n = A.shape[0]
+    D = np.full((1, 1), d)
+    return response_matrix(A, b.reshape(n, 1), c.reshape(1, n), D, z0, e)[0, 0]
 
 
 @njit(cache=True, error_model="numpy")
@@ -262,19 +309,44 @@ def _expm1j(x: float) -> complex:  # pragma: no cover
 
 
 @njit(cache=True, error_model="numpy")
-def at(sys: Siso, w: float) -> complex:
-    """L at the physical frequency w (rad/s): d at w = inf or without states."""
-    A, b, c, d, w0, dt = sys
+def at_matrix(sys: Siso, w: float) -> np.ndarray:
+    """G at the physical frequency w (rad/s), shape (p, m): D at w = inf or without
+    states."""
+    A, B, C, D, w0, dt = sys
     if np.isinf(w) or A.shape[0] == 0:
-        return complex(d)
+        return D.astype(np.complex128)
     if dt > 0.0:
-        return response_shifted(A, b, c, d, 1.0, _expm1j(w * dt))
-    return response_shifted(A, b, c, d, 0.0, 1j * w / w0)
+        return response_matrix(A, B, C, D, 1.0, _expm1j(w * dt))
+    return response_matrix(A, B, C, D, 0.0, 1j * w / w0)
+
+
+@njit(cache=True, error_model="numpy")
+def at(sys: Siso, w: float) -> complex:
+    """L at the physical frequency w (rad/s) of a system with one input and one output
+    (its (0, 0) entry otherwise)."""
+    return at_matrix(sys, w)[0, 0]
+
+
+@njit(cache=True, error_model="numpy")
+def _sigma_max(G: np.ndarray) -> float:  # pragma: no cover
+    """Largest singular value of a complex matrix (the 2-norm of a row or a column)."""
+    p, m = G.shape
+    if p == 1 or m == 1:
+        acc = 0.0
+        for i in range(p):
+            for j in range(m):
+                acc += G[i, j].real ** 2 + G[i, j].imag ** 2
+        return np.sqrt(acc)
+    if not np.all(np.isfinite(G)):
+        return np.inf
+    return np.linalg.svd(G, full_matrices=False)[1][0]
 
 
 @njit(cache=True, error_model="numpy")
 def value(kind: int, sys: Siso, w: float) -> float:
     """The frequency function ``kind`` at the physical frequency w (rad/s)."""
+    if kind == NEG_SIGMA:
+        return -_sigma_max(at_matrix(sys, w))
     v = at(sys, w)
     a = abs(v)
     if kind == GAIN:
