@@ -19,6 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
 
 from nanoctl.analysis import _memo
 from nanoctl.analysis.scaling import _balance
@@ -55,6 +57,30 @@ class StabilityVerdict:
     reason: str
 
 
+@njit(cache=True)
+def _eig_bounds(Ab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """Eigenvalues of Ab and their first-order rounding bounds SAFETY eps ||Ab||_F kappa_i,
+    kappa_i = ||y_i|| ||x_i|| / |y_i^H x_i| with the left eigenvectors y_i^H the rows of
+    V^-1 (compiled: the numpy form spent 100 us in per-call overhead)."""
+    n = Ab.shape[0]
+    lam, V = np.linalg.eig(Ab.astype(np.complex128))
+    W = np.linalg.inv(V)
+    nrm = 0.0
+    for i in range(n):
+        for j in range(n):
+            nrm += Ab[i, j] * Ab[i, j]
+    scale = SAFETY * 2.220446049250313e-16 * np.sqrt(nrm)
+    delta = np.empty(n)
+    for i in range(n):
+        a = 0.0
+        b = 0.0
+        for j in range(n):
+            a += W[i, j].real ** 2 + W[i, j].imag ** 2
+            b += V[j, i].real ** 2 + V[j, i].imag ** 2
+        delta[i] = scale * np.sqrt(a * b)
+    return lam, delta
+
+
 def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
     n = A.shape[0]
     empty = np.zeros(0)
@@ -65,16 +91,14 @@ def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
     # numerically singular: a defective eigenvalue, decided only by a clear margin)
     t = _balance(A, np.zeros((n, 0)), np.zeros((0, n)), "none")[0]
     Ab = A * t[None, :] / t[:, None]
-    lam, V = np.linalg.eig(Ab)
+    try:
+        lam, delta = _eig_bounds(Ab)
+    except Exception:  # V numerically singular (numba's inv raises): a defective eigenvalue
+        lam = np.linalg.eigvals(Ab)
+        delta = np.full(n, np.inf)
     if not np.all(np.isfinite(lam)):
         return StabilityVerdict(None, lam, np.full(n, np.inf), "non-finite eigenvalues")
-    try:
-        W = np.linalg.inv(V)
-        kappa = np.linalg.norm(W, axis=1) * np.linalg.norm(V, axis=0)
-    except np.linalg.LinAlgError:
-        kappa = np.full(n, np.inf)
-    kappa = np.where(np.isfinite(kappa), kappa, np.inf)
-    delta = SAFETY * np.finfo(float).eps * float(np.linalg.norm(Ab)) * kappa
+    delta = np.where(np.isfinite(delta), delta, np.inf)
     margin = (1.0 - np.abs(lam)) if discrete else -lam.real
     inside = margin > delta
     outside = margin < -delta
@@ -90,6 +114,17 @@ def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
         return StabilityVerdict(
             False, lam, delta, f"poles with {kind}: {fmt(f'{p:.6g}' for p in bad[:6])}"
         )
+    # undecided to first order (a pole near the boundary, or a defective one, whose kappa
+    # is infinite although a Jordan block at -1 is plainly stable): Lyapunov's theorem
+    lyap = _lyapunov_verdict(Ab, discrete)
+    if lyap is not None:
+        reason = (
+            ""
+            if lyap
+            else f"poles with {kind} (Lyapunov inertia): "
+            + fmt(f"{p:.6g}" for p in lam[~inside][:6])
+        )
+        return StabilityVerdict(lyap, lam, delta, reason)
     near = ~inside
     return StabilityVerdict(
         None,
@@ -99,6 +134,44 @@ def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
         f"of the {'unit circle' if discrete else 'imaginary axis'}: "
         + fmt(f"{p:.6g} (+- {d:.2g})" for p, d in zip(lam[near][:6], delta[near][:6], strict=True)),
     )
+
+
+def _lyapunov_verdict(Ab: np.ndarray, discrete: bool) -> bool | None:
+    """Stability proved by a Lyapunov certificate, or None.
+
+    P solves A'P + PA = -I (discrete: A'PA - P = -I). With the residual R evaluated and
+    bounded (its own rounding included), A'P + PA = -(I - R) with I - R positive definite
+    when ||R|| < 1/2; then P positive definite (beyond its rounding) proves A stable, and P
+    with a negative eigenvalue proves A not stable (for a stable A the solution would be
+    the positive definite integral of e^{A't} (I - R) e^{At}). A pole on or within rounding
+    of the boundary makes P huge and the residual test fail: None."""
+    n = Ab.shape[0]
+    eye = np.eye(n)
+    try:
+        with np.errstate(all="ignore"):
+            if discrete:
+                P = solve_discrete_lyapunov(Ab.T, eye, method="bilinear")
+                Res = Ab.T @ P @ Ab - P + eye
+            else:
+                P = solve_continuous_lyapunov(Ab.T, -eye)
+                Res = Ab.T @ P + P @ Ab + eye
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    P = 0.5 * (P + P.T)
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(Res))):
+        return None
+    eps = np.finfo(float).eps
+    nA, nP = float(np.linalg.norm(Ab, 2)), float(np.linalg.norm(P, 2))
+    rounding = 4.0 * n * eps * ((nA * nA + 1.0) if discrete else nA) * nP
+    if float(np.linalg.norm(Res, 2)) + rounding >= 0.5:
+        return None
+    lp = np.linalg.eigvalsh(P)
+    tol = 4.0 * n * eps * nP
+    if lp[0] > tol:
+        return True
+    if lp[0] < -tol:
+        return False
+    return None
 
 
 def pole_stability(A: np.ndarray, discrete: bool) -> StabilityVerdict:
