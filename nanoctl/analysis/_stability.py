@@ -102,6 +102,23 @@ def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
     margin = (1.0 - np.abs(lam)) if discrete else -lam.real
     inside = margin > delta
     outside = margin < -delta
+    if discrete and not np.all(inside):
+        # a fast-sampled slow mode: z = 1 + mu with |mu| << 1 carries its distance to the
+        # unit circle in the last digits of A; the eigenvalues mu of Ab - I (formed exactly:
+        # the subtraction from a diagonal entry near 1 is exact) are known to
+        # eps ||Ab - I|| kappa, which is ||Ab - I|| / ||Ab|| times tighter (measured: a mode
+        # of -0.88 1/s sampled at 4.6e-12 s, z = 1 - 4e-12, undecidable from A, decided
+        # from A - I)
+        Ash = Ab - np.eye(n)
+        try:
+            mu, dmu = _eig_bounds(Ash)
+            if np.all(np.isfinite(mu)) and np.all(np.isfinite(dmu)):
+                m2 = 1.0 - np.abs(1.0 + mu)
+                if np.all(m2 > dmu) or np.any(m2 < -dmu):
+                    lam, delta, margin = 1.0 + mu, dmu, m2
+                    inside, outside = m2 > dmu, m2 < -dmu
+        except Exception:  # a defective eigenvalue: keep the unshifted bounds
+            pass
     # exactly on the boundary (an integrator whose pole is computed exactly as 0): not
     # asymptotically stable, whatever the rounding bound
     on = margin == 0.0
