@@ -16,6 +16,7 @@ powers of two) and, up to rounding, under orthogonal changes of coordinates.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,17 +120,21 @@ def _decide(A: np.ndarray, discrete: bool) -> StabilityVerdict:
                     inside, outside = m2 > dmu, m2 < -dmu
         except Exception:  # a defective eigenvalue: keep the unshifted bounds
             pass
-    # exactly on the boundary (an integrator whose pole is computed exactly as 0): not
-    # asymptotically stable, whatever the rounding bound
-    on = margin == 0.0
     kind = "|z| >= 1" if discrete else "Re(p) >= 0"
     fmt = ", ".join
     if np.all(inside):
         return StabilityVerdict(True, lam, delta, "")
-    if np.any(outside | on):
-        bad = lam[outside | on]
+    if np.any(outside):
         return StabilityVerdict(
-            False, lam, delta, f"poles with {kind}: {fmt(f'{p:.6g}' for p in bad[:6])}"
+            False, lam, delta, f"poles with {kind}: {fmt(f'{p:.6g}' for p in lam[outside][:6])}"
+        )
+    # exactly on the boundary by structure: a zero column or row of A (of A - I in discrete
+    # time) is an exact pole at 0 (at z = 1), an integrator, whatever the rounding bounds
+    Z = A - np.eye(n) if discrete else A
+    if np.any(np.all(Z == 0.0, axis=0)) or np.any(np.all(Z == 0.0, axis=1)):
+        where = "z = 1" if discrete else "s = 0"
+        return StabilityVerdict(
+            False, lam, delta, f"a pole exactly at {where} (an integrator: a zero column or row)"
         )
     # undecided to first order (a pole near the boundary, or a defective one, whose kappa
     # is infinite although a Jordan block at -1 is plainly stable): Lyapunov's theorem
@@ -165,7 +170,10 @@ def _lyapunov_verdict(Ab: np.ndarray, discrete: bool) -> bool | None:
     n = Ab.shape[0]
     eye = np.eye(n)
     try:
-        with np.errstate(all="ignore"):
+        # scipy warns when A has eigenvalues summing to ~0 (poles next to the axis) and
+        # perturbs the equation: the residual test below decides whether P is usable
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
             if discrete:
                 P = solve_discrete_lyapunov(Ab.T, eye, method="bilinear")
                 Res = Ab.T @ P @ Ab - P + eye
