@@ -196,27 +196,71 @@ LYAPUNOV_RTOL = 1e-9
 norms, on the balanced realisation) with which a Gramian is accepted for an H2 norm."""
 
 
-def _gramian(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """W with A W + W A' + B B' = 0 (A Hurwitz), on A, B balanced by a diagonal similarity
-    first, and the relative residual; None if the solution is not symmetric positive
-    semidefinite to the same accuracy or its residual exceeds :data:`LYAPUNOV_RTOL`."""
-    Z = np.zeros((0, A.shape[0]))
+GRAMIAN_REFINEMENTS = 4
+"""At most this many steps of iterative refinement of a Gramian (residuals in extended
+precision); each gains about -log10(eps cond) digits, cond the condition number of the
+Lyapunov operator."""
+
+
+def _gramian(
+    A: np.ndarray, B: np.ndarray, stein: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, float] | None:
+    """W with A W + W A' + B B' = 0 (A Hurwitz) in extended precision (numpy.longdouble),
+    and the relative residual; None if the solution is not symmetric positive semidefinite
+    or its residual exceeds :data:`LYAPUNOV_RTOL`.
+
+    ``stein = (Ad, Bd)``: A, B are the bilinear image of the discrete (Ad, Bd), and W solves
+    the Stein equation Ad W Ad' - W + Bd Bd' = 0 (the same W); its residual is then taken on
+    the Stein equation itself.
+
+    Solved on A, B balanced by a diagonal similarity (powers of two) by Bartels-Stewart,
+    then refined: the residual in extended precision, the correction from the same equation.
+    A relative residual of 1e-9 does not make the trace accurate when the equation is
+    ill-conditioned (measured: a port-damped SI chain with time constants from 7e-12 to
+    16 s, H2 norm 1.5e-5 high from an unrefined solve; a fast-sampled chain 1.9e-4 high)."""
+    n = A.shape[0]
+    Z = np.zeros((0, n))
     Rb, t, _w0, _su, _sy = normalize_matrices(
         Realization(A, B, Z, np.zeros((0, B.shape[1])), None), time_scale_rad_s=None, io="none"
     )
     Ab, Bb = Rb.A, Rb.B
-    BB = Bb @ Bb.T
+    L = np.longdouble
+    Al, BBl = Ab.astype(L), (Bb.astype(L) @ Bb.astype(L).T)
+    if stein is not None:
+        Adl = (stein[0] * t[None, :] / t[:, None]).astype(L)
+        Bdl = (stein[1] / t[:, None]).astype(L)
+        BBd = Bdl @ Bdl.T
+        Fl = (np.eye(n, dtype=L) - Al) / 2  # (Ad + I)^-1 = (I - Ac) / 2
+
+    def residual(W: np.ndarray) -> np.ndarray:
+        """The equation's residual at W, as a right-hand side of the continuous form."""
+        if stein is None:
+            return Al @ W + W @ Al.T + BBl
+        Rs = Adl @ W @ Adl.T - W + BBd
+        return 2 * (Fl @ Rs @ Fl.T)
+
     with np.errstate(all="ignore"):
-        W = solve_continuous_lyapunov(Ab, -BB)
-    W = 0.5 * (W + W.T)
-    if not np.all(np.isfinite(W)):
+        W = solve_continuous_lyapunov(Ab, -(Bb @ Bb.T)).astype(L)
+        W = (W + W.T) / 2
+        if not np.all(np.isfinite(W)):
+            return None
+        for _ in range(GRAMIAN_REFINEMENTS):
+            Rl = residual(W)
+            dW = solve_continuous_lyapunov(Ab, -np.asarray(Rl, dtype=float))
+            if not np.all(np.isfinite(dW)):
+                return None
+            W = W + ((dW + dW.T) / 2).astype(L)
+            if np.abs(dW).max() <= 1e-17 * float(np.abs(W).max()):
+                break
+        Rl = residual(W)
+    Wf = np.asarray(W, dtype=float)
+    scale = 2.0 * np.linalg.norm(Ab) * np.linalg.norm(Wf) + np.linalg.norm(Bb @ Bb.T)
+    res = float(np.linalg.norm(np.asarray(Rl, dtype=float)) / scale) if scale > 0 else 0.0
+    lmin = float(np.linalg.eigvalsh(Wf)[0]) if Wf.size else 0.0
+    if res > LYAPUNOV_RTOL or lmin < -LYAPUNOV_RTOL * max(float(np.linalg.norm(Wf)), 1e-300):
         return None
-    scale = 2.0 * np.linalg.norm(Ab) * np.linalg.norm(W) + np.linalg.norm(BB)
-    res = float(np.linalg.norm(Ab @ W + W @ Ab.T + BB) / scale) if scale > 0 else 0.0
-    lmin = float(np.linalg.eigvalsh(W)[0]) if W.size else 0.0
-    if res > LYAPUNOV_RTOL or lmin < -LYAPUNOV_RTOL * max(float(np.linalg.norm(W)), 1e-300):
-        return None
-    return t[:, None] * W * t[None, :], res
+    tl = t.astype(L)
+    return tl[:, None] * W * tl[None, :], res
 
 
 @with_single_threaded_blas
@@ -260,11 +304,14 @@ def h2_norm(G: object) -> float:
         Bo, Bt = C.T, B
     # the controllability Gramian, else the observability Gramian (the dual equation); the
     # trace is a sum of squares, so a negative or non-finite one is an error, never clipped
-    sol = _gramian(A, B)
+    L = np.longdouble
+    discrete = R.dt is not None
+    sol = _gramian(A, B, (Rn.A, Rn.B) if discrete else None)
     if sol is not None:
-        tr = float(np.trace(C @ sol[0] @ C.T))
+        Cl = C.astype(L)
+        tr = float(np.trace(Cl @ sol[0] @ Cl.T))
     else:
-        solo = _gramian(A.T, Bo)
+        solo = _gramian(A.T, Bo, (Rn.A.T, Rn.C.T) if discrete else None)
         if solo is None:
             raise SolverError(
                 "H2 norm: neither Gramian of the balanced realisation solves its Lyapunov "
@@ -272,7 +319,8 @@ def h2_norm(G: object) -> float:
                 "ill-conditioned for float64; try a better-conditioned realisation, e.g. a "
                 "minimal one or a modal form)"
             )
-        tr = float(np.trace(Bt.T @ solo[0] @ Bt))
+        Btl = Bt.astype(L)
+        tr = float(np.trace(Btl.T @ solo[0] @ Btl))
     if R.dt is not None:
         tr += float(np.sum(D * D))
     if not np.isfinite(tr) or tr < 0.0:
