@@ -182,8 +182,9 @@ def test_poles_on_the_imaginary_axis(num, den, expected):
 
 
 def test_a_non_optimal_solver_status_is_never_a_verdict(monkeypatch):
-    # every LMI comes back 'optimal_inaccurate': a passive system must then be reported as
-    # undetermined (is_passive None), with the status named, never as passive
+    # every LMI comes back 'optimal_inaccurate' without a solution: no certificate is
+    # reported, the status is named with a remedy, and the verdict is the frequency domain's
+    # proof (rho = 1 for 1/(s + 1), level-set), never the solver's
     import cvxpy as cp
 
     def inaccurate(self, *args, **kwargs):
@@ -192,9 +193,11 @@ def test_a_non_optimal_solver_status_is_never_a_verdict(monkeypatch):
 
     monkeypatch.setattr(cp.Problem, "solve", inaccurate)
     r = passivity_indices(control.tf([1.0], [1.0, 1.0]))
-    assert r.is_passive is None
-    assert r.status == PassivityStatus.UNDETERMINED
+    assert r.certificate is None and r.output_feedback_certificate is None
+    assert r.input_feedforward_certificate is None
     assert "optimal_inaccurate" in r.message and "try" in r.message
+    assert r.is_passive is True and "level-set proof" in r.verdict_reason
+    assert 1.0 - 1e-9 <= r.output_feedback <= 1.0
 
 
 # -- discrete admittance port (admittance helper's bug report) ------------------------------
@@ -375,3 +378,415 @@ def test_direct_rho_data_is_the_dense_assembly_bit_for_bit(n, m, psd):
     assert np.array_equal(Ac.data, ref.data)
     assert np.array_equal(np.signbit(Ac.data), np.signbit(ref.data))
     assert np.array_equal(b2, b) and np.array_equal(q2, q) and cones2 == cones
+
+
+# -- verdicts that are proved (issue 16): references that do not come from the code --------
+#
+# Every reference below is an exact formula or an evaluation in 40-digit arithmetic of the
+# floating-point matrices as given (mpmath), never a number from nanoctl.analysis.
+
+MP_DPS = 40
+
+
+def _mp_response(G: control.StateSpace, s: complex) -> "object":
+    """G(s) (SISO) of the matrices as given, in MP_DPS-digit arithmetic."""
+    import mpmath as mp
+
+    A, B, C, D = (np.asarray(X, dtype=float) for X in (G.A, G.B, G.C, G.D))
+    n = A.shape[0]
+    with mp.workdps(MP_DPS):
+        z = mp.mpc(s)
+        M = mp.matrix(n, n)
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = -mp.mpf(A[i, j])
+            M[i, i] += z
+        x = mp.lu_solve(M, mp.matrix(B[:, 0].tolist()))
+        return sum(mp.mpf(C[0, i]) * x[i] for i in range(n)) + mp.mpf(D[0, 0])
+
+
+def _mp_min_re_inverse(G: control.StateSpace, lo: float, hi: float, points: int = 400) -> float:
+    """min over w in [lo, hi] of Re(1 / G(j w)) in MP_DPS digits: a log grid, then a golden
+    section search around its best point (the function is smooth there)."""
+    import mpmath as mp
+
+    def f(log_w: float) -> "object":
+        return mp.re(1 / _mp_response(G, 1j * 10.0**log_w))
+
+    grid = np.linspace(np.log10(lo), np.log10(hi), points)
+    vals = [f(x) for x in grid]
+    k = int(np.argmin([float(v) for v in vals]))
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, points - 1)]
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(80):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    return float(min(min(vals), fc, fd))
+
+
+def _chain(masses, springs, port_damping, *, ground_spring=None, dampers=None):
+    """Mass-spring(-damper) chain, force on mass 0 -> velocity of mass 0 (SI units), states
+    (positions, velocities): springs and dampers between neighbours, the port damper (and a
+    spring, if given) from mass 0 to the ground."""
+    n = len(masses)
+    K, Bd = np.zeros((n, n)), np.zeros((n, n))
+    for i, k in enumerate(springs):
+        K[i : i + 2, i : i + 2] += k * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    for i, b in enumerate(dampers or ()):
+        Bd[i : i + 2, i : i + 2] += b * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    Bd[0, 0] += port_damping
+    if ground_spring:
+        K[0, 0] += ground_spring
+    Mi = np.diag(1.0 / np.asarray(masses, dtype=float))
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Mi @ K, -Mi @ Bd]])
+    B = np.zeros((2 * n, 1))
+    B[n, 0] = 1.0 / masses[0]
+    C = np.zeros((1, 2 * n))
+    C[0, n] = 1.0
+    return control.ss(A, B, C, [[0.0]])
+
+
+def _port_damped_b0(G: control.StateSpace) -> float:
+    """The exact output-feedback index of a lossless chain with a damper at its port:
+    1/G = b0 + Z_lossless, so Re(1/G) = b0 at every frequency, b0 = -A[v0, v0] / B[v0] for
+    the velocity state v0 of the port mass (the floating-point entries as given; in
+    MP_DPS-digit arithmetic)."""
+    import mpmath as mp
+
+    n = G.nstates // 2
+    with mp.workdps(MP_DPS):
+        return float(-mp.mpf(float(G.A[n, n])) / mp.mpf(float(G.B[n, 0])))
+
+
+# Reproducer 5 of the issue and its neighbours: G = 1/(s + 1) + d has nu = d exactly (Re G
+# decreases to d at infinity), and is passive iff d >= 0. is_passive was True for d = -1e-7
+# ... -1e-10: the numpy check of the KYP certificate had a tolerance of 1e-7.
+@pytest.mark.parametrize("d", [-1e-7, -1e-8, -1e-9, -1e-10, 0.0, 1e-10, 1e-8])
+def test_reproducer_5_nu_is_the_feedthrough_and_the_verdict_its_sign(d):
+    G = control.tf([1.0], [1.0, 1.0]) + control.tf([d], [1.0])
+    r = passivity_indices(G)
+    assert r.input_feedforward_status == PassivityStatus.OPTIMAL
+    assert r.input_feedforward == pytest.approx(d, rel=1e-9, abs=1e-15)
+    assert is_passive(G) is r.is_passive is (d >= 0.0)
+    if d < 0.0:
+        assert "eigenvalue" in r.verdict_reason and "infinity" in r.verdict_reason
+        assert r.output_feedback == -np.inf  # a zero at s = (1 + d) / |d| > 0
+    else:
+        assert "proof" in r.verdict_reason or "exact" in r.verdict_reason
+
+
+M1, M2, K12, B12 = 0.3, 3.0, 1000.0, 1.0
+
+
+def _free_two_mass_chain():
+    """Reproducer 4: two free masses coupled by a spring and a damper, force -> velocity of
+    the first; a double eigenvalue at 0 (a Jordan block: common position and velocity),
+    computed as +-7e-8."""
+    m1, m2, k, b = M1, M2, K12, B12
+    A = np.array(
+        [
+            [0, 0, 1, 0],
+            [0, 0, 0, 1],
+            [-k / m1, k / m1, -b / m1, b / m1],
+            [k / m2, -k / m2, b / m2, -b / m2],
+        ]
+    )
+    return control.ss(A, [[0], [0], [1 / m1], [0]], [[0, 0, 1.0, 0]], [[0.0]])
+
+
+def test_reproducer_4_free_two_mass_chain_premises():
+    # the references of the test below, in 40 digits on the matrices as given: G has a simple
+    # pole at 0 with residue 1/(m1 + m2) (s G(s) -> 1/(m1 + m2), s^2 G(s) -> 0), Re G >= 0
+    # on the axis and -> 0 at 0 and at infinity (nu = 0); 1/G(0) = 0 (rho <= 0)
+    G = _free_two_mass_chain()
+    for s in (1e-6j, 1e-9j):
+        assert float(abs(s * _mp_response(G, s) - 1.0 / (M1 + M2))) < 1e-5 * abs(s) / 1e-6
+    for s in (1e-6j, 1e-9j):  # no double pole: s^2 G(s) -> 0 like s / (m1 + m2)
+        assert float(abs(s**2 * _mp_response(G, s))) <= 1.01 * abs(s) / (M1 + M2)
+    re = [float(_mp_response(G, 1j * w).real) for w in np.logspace(-4, 4, 81)]
+    assert min(re) >= 0.0 and re[0] < 1e-12 * max(re) and re[-1] < 1e-6 * max(re)
+
+
+def test_reproducer_4_free_two_mass_chain_is_passive():
+    # was: is_passive False without a witness, passivity_indices NotStableError
+    G = _free_two_mass_chain()
+    assert is_passive(G) is True
+    r = passivity_indices(G)
+    assert r.is_passive is True and r.status == PassivityStatus.OPTIMAL
+    assert "poles on the imaginary axis" in r.verdict_reason
+    # G - 1/((m1 + m2) s) = (m2 / (m1 + m2))^2 s / (M s^2 + b s + k), M = m1 m2 / (m1 + m2):
+    # its rho is b ((m1 + m2) / m2)^2 = 1.21, the proof the verdict names
+    assert "at least 1.21 > 0" in r.verdict_reason
+    assert r.input_feedforward == 0.0 and r.output_feedback == 0.0
+    assert r.input_feedforward_status == r.output_feedback_status == PassivityStatus.OPTIMAL
+    # the KYP certificate, when the LMI gives one: a semidefinite storage (the common
+    # position stores nothing)
+    if r.certificate is not None:
+        assert r.certificate.storage_min_eigenvalue >= -1e-7
+
+
+def test_reproducer_1_si_chain_rho_is_the_port_damping_never_above():
+    # a lossless two-mass SI chain with only the port damped: rho = b0 exactly
+    A = np.array(
+        [
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [-1939155077332.8733, 1935528103440.804, -4.395492718925265, 0.0],
+            [955296080798.2703, -958396047981.0728, 0.0, 0.0],
+        ]
+    )
+    G = control.ss(A, [[0.0], [0.0], [31780916164.628475], [0.0]], [[0.0, 0.0, 1.0, 0.0]], [[0.0]])
+    b0 = _port_damped_b0(G)
+    for w in (1.0, 57219.7, 1.7e6, 1e8):  # the premise, in 40 digits
+        assert complex(_mp_response(G, 1j * w) ** -1).real == pytest.approx(b0, rel=1e-12)
+    r = passivity_indices(G)
+    assert r.is_passive is True and r.output_feedback_status == PassivityStatus.OPTIMAL
+    assert b0 * (1.0 - 1e-7) <= r.output_feedback <= b0
+    assert r.frequency_domain_rho >= r.output_feedback  # the attained value bounds it above
+    assert r.input_feedforward == 0.0
+    cert = r.output_feedback_certificate
+    assert cert is None or cert.index_value <= r.output_feedback
+
+
+def _si_chains(count: int):
+    """Port-damped SI chains (2 to 4 masses of 1e-12 .. 1e-6 kg, springs 0.1 .. 1000 N/m,
+    damping ratios 1e-5 .. 1e-2), seeded; chains with a mode damped below 1e-9 (relative,
+    the port barely moves in it) are skipped: float64 cannot tell such a mode from a
+    lossless one (the verdict is then still right, rho = 0 on the safe side)."""
+    rng = np.random.default_rng(1616)
+    out = []
+    while len(out) < count:
+        n = int(rng.integers(2, 5))
+        m, k = 10.0 ** rng.uniform(-12, -6), 10.0 ** rng.uniform(-1, 3)
+        masses = m * 10.0 ** rng.uniform(-0.5, 0.5, n)
+        springs = k * 10.0 ** rng.uniform(-0.5, 0.5, n - 1)
+        b0 = 2.0 * 10.0 ** rng.uniform(-5, -2) * np.sqrt(k * m)
+        G = _chain(masses, springs, b0, ground_spring=k * 10.0 ** rng.uniform(-0.5, 0.5))
+        lam = np.linalg.eigvals(np.asarray(G.A))
+        if np.min(-lam.real / np.abs(lam)) > 1e-9:
+            out.append(G)
+    return out
+
+
+def test_port_damped_si_chains_rho_is_b0_and_never_above():
+    # was: rho above b0 with status "optimal" and a certificate (1e-4 relative, 8e-3 on some)
+    for G in _si_chains(20):
+        b0 = _port_damped_b0(G)
+        r = passivity_indices(G)
+        assert r.is_passive is True, r.message
+        assert b0 * (1.0 - 1e-6) <= r.output_feedback <= b0, r.output_feedback / b0 - 1.0
+        assert r.input_feedforward == 0.0
+        fast = passivity_indices(G, _nu=False)  # the batch path: the same rho and verdict
+        assert fast.output_feedback == r.output_feedback and fast.is_passive is True
+
+
+def test_damped_chain_rho_is_the_mpmath_minimum_of_re_inverse():
+    # dampers inside the chain too: Re(1/G) varies with frequency; rho = its minimum
+    # (passive, so the frequency-domain value is the index), from a 40-digit search
+    G = _chain([2e-3, 5e-3, 1e-3], [40.0, 90.0], 0.02, ground_spring=10.0, dampers=[0.05, 0.3])
+    ref = _mp_min_re_inverse(G, 1.0, 1e4)
+    r = passivity_indices(G)
+    assert r.is_passive is True
+    assert ref * (1.0 - 1e-6) <= r.output_feedback <= ref * (1.0 + 1e-12)
+
+
+def _random_orthogonal(rng, n):
+    Q, R = np.linalg.qr(rng.normal(size=(n, n)))
+    return Q * np.sign(np.diag(R))
+
+
+def _transformed(G, T, Ti, su=1.0, sy=1.0):
+    """x = T x~ (A~ = Ti A T), input in units of 1/su, output times sy."""
+    A, B, C, D = (np.asarray(X, dtype=float) for X in (G.A, G.B, G.C, G.D))
+    return control.ss(Ti @ A @ T, Ti @ B / su, sy * C @ T, sy * D / su, G.dt)
+
+
+def _invariance_systems():
+    yield "si-chain", _si_chains(1)[0]
+    yield "free-chain", _free_two_mass_chain()
+    yield "nonpassive", control.ss(control.tf([1.0, 1.0, 5.0, 0.1], [1.0, 2.0, 3.0, 4.0]))
+    yield (
+        "discrete",
+        control.ss(control.sample_system(control.tf([1.0, 0.5, 2.0], [1.0, 2.0, 3.0]), 0.05)),
+    )
+
+
+@pytest.mark.parametrize(("name", "G"), list(_invariance_systems()), ids=lambda x: str(x)[:12])
+def test_scale_and_unit_invariance(name, G):
+    # diagonal state scalings 1e-9 .. 1e9, orthogonal changes of coordinates (of the
+    # moderately scaled systems) and units of input and output change nothing beyond
+    # rounding; nu scales by sy/su and rho by su/sy
+    rng = np.random.default_rng(16)
+    base = passivity_indices(G)
+    n = G.nstates
+
+    def close(a, b):
+        if np.isinf(a) or np.isinf(b):
+            return a == b
+        return abs(a - b) <= 1e-7 * max(abs(a), abs(b)) + 1e-12 * (abs(a) + abs(b) == 0)
+
+    variants = []
+    for _ in range(3):
+        d = 10.0 ** rng.uniform(-9, 9, n)
+        variants.append((_transformed(G, np.diag(d), np.diag(1 / d)), 1.0, 1.0))
+    if name != "si-chain":  # an orthogonal mix of SI entries spanning 1e12 is ill posed
+        Q = _random_orthogonal(rng, n)
+        variants.append((_transformed(G, Q, Q.T), 1.0, 1.0))
+    su, sy = 3.7e4, 2.9e-3
+    variants.append((_transformed(G, np.eye(n), np.eye(n), su, sy), su, sy))
+    for Gv, su_, sy_ in variants:
+        r = passivity_indices(Gv)
+        assert r.is_passive is base.is_passive
+        assert close(r.input_feedforward, base.input_feedforward * sy_ / su_)
+        assert close(r.output_feedback, base.output_feedback * su_ / sy_)
+
+
+def _refined_min(fun, w: np.ndarray) -> float:
+    """min of fun over the grid w, each local minimum of the grid refined by a bounded
+    search between its neighbours (scipy)."""
+    from scipy.optimize import minimize_scalar
+
+    v = np.array([fun(x) for x in w])
+    best = float(np.min(v))
+    for k in range(1, w.size - 1):
+        if v[k] <= v[k - 1] and v[k] <= v[k + 1]:
+            res = minimize_scalar(fun, bounds=(w[k - 1], w[k + 1]), method="bounded")
+            best = min(best, float(res.fun))
+    return best
+
+
+def _nonpassive_systems(count):
+    """Stable systems of order 1 to 6 with a negative nu (seeded), SISO and 2 x 2, some with
+    lightly damped poles, and their reference nu: min over a dense grid of the smallest
+    eigenvalue of He G, every local minimum refined (numpy on the matrices as given)."""
+    rng = np.random.default_rng(3131)
+    out = []
+    while len(out) < count:
+        n, m = int(rng.integers(1, 7)), int(rng.integers(1, 3))
+        poles = -(10.0 ** rng.uniform(-2, 0, n)) + 1j * 10.0 ** rng.uniform(-1, 1, n)
+        A = np.diag(poles.real) + np.diag(poles.imag[:-1], 1) - np.diag(poles.imag[:-1], -1)
+        A = A + np.triu(rng.normal(size=(n, n)) * 0.1, 2)
+        B, C = rng.normal(size=(n, m)), rng.normal(size=(m, n))
+        D = rng.normal(size=(m, m)) * 0.3
+        G = control.ss(A, B, C, D)
+
+        def lam(w, G=G):
+            g = response(G, np.array([w]))[0]
+            return float(np.linalg.eigvalsh(0.5 * (g + g.conj().T))[0])
+
+        ref = _refined_min(lam, np.concatenate([[0.0], np.logspace(-3, 3, 3001)]))
+        ref = min(ref, float(np.linalg.eigvalsh(0.5 * (D + D.T))[0]))
+        if ref < -1e-3:
+            out.append((G, ref))
+    return out
+
+
+def test_nu_of_nonpassive_systems_is_the_frequency_domain_value_even_when_the_lmi_fails(
+    monkeypatch,
+):
+    # was: nu NaN ("undetermined") on 31 non-passive systems whose frequency-domain nu was
+    # right, when the LMI failed. Now nu comes from the level-set search (with its proof);
+    # the LMI is made to fail outright here, and the verdict needs no LMI either
+    import cvxpy as cp
+
+    systems = _nonpassive_systems(12)
+
+    def broken(self, *args, **kwargs):
+        raise cp.error.SolverError("made to fail")
+
+    monkeypatch.setattr(cp.Problem, "solve", broken)
+    for G, ref in systems:
+        r = passivity_indices(G)
+        assert r.input_feedforward_status == PassivityStatus.OPTIMAL, r.message
+        assert r.input_feedforward == pytest.approx(ref, rel=1e-6, abs=1e-9)
+        assert r.is_passive is False and "made to fail" in r.message
+        # the witness, re-evaluated independently at the reported frequency
+        w = r.nu_frequency_rad_s
+        g = response(G, np.array([w]))[0] if np.isfinite(w) else np.asarray(G.D, dtype=float)
+        assert np.linalg.eigvalsh(0.5 * (g + g.conj().T))[0] < 0.0
+
+
+def test_a_boundary_case_is_undetermined_with_the_reason():
+    # G = 1/(s^2 + s/2 + 1) + 0.8: min Re G = 0 exactly, at w = sqrt(1.5), where G = j Im G
+    # != 0, so rho = 0 too (Re(1/G) = 0 there): no margin for a proof, and any witness is
+    # within rounding. One part in 1e9 either way decides.
+    H = control.tf([1.0], [1.0, 0.5, 1.0])
+    r = passivity_indices(H + 0.8)
+    assert r.is_passive is None and is_passive(H + 0.8) is None
+    assert "boundary" in r.message and r.verdict_reason == ""
+    assert abs(r.input_feedforward) < 1e-12 and abs(r.output_feedback) < 1e-9
+    assert is_passive(H + 0.8 * (1 + 1e-9)) is True
+    assert is_passive(H + 0.8 * (1 - 1e-9)) is False
+
+
+@pytest.mark.parametrize("T", [1e-3, 1e-4])
+def test_zeros_within_rounding_of_the_unit_circle_are_no_witness(T):
+    # The Tustin image of Y = s / (m s^2 + b s + k) (force -> velocity) keeps Re Y on the
+    # unit circle: rho = b exactly (Re(1/Y) = b at every frequency), passive. Its structural
+    # zero at z = 1 comes out as Y(1) = -6e-14 in 40 digits (T = 1e-3) and its value at the
+    # Nyquist frequency (0) as -1e-16: both within what rounding of the matrices' entries
+    # can move them, so neither is a witness, and rho = 1/Y(-1) = -9e15 "at infinity" is
+    # not taken from the rounding either (the admittance port's Y(1) = 0 of its coupling
+    # spring, computed as -1.5e-17, is the same case)
+    from nanoctl.analysis.lti import matrices
+
+    m, b, k = 1e-3, 0.02, 10.0
+    G = control.ss(control.sample_system(control.tf([1.0, 0.0], [m, b, k]), T, method="tustin"))
+    assert float(_mp_response(G, 1.0).real) != 0.0  # the data's Y(1): not exactly 0
+    assert matrices(G).D[0, 0] != 0.0
+    r = passivity_indices(G)
+    assert r.is_passive is True, r.message
+    assert b * (1.0 - 1e-6) <= r.output_feedback <= b
+    assert abs(r.input_feedforward) < 1e-12
+
+
+def test_rho_of_positive_real_systems_is_never_above_the_frequency_domain_minimum():
+    # G = B' (s I + R + J)^-1 B + D0 (R > 0, J = -J', D0 >= 0) is positive real; its rho is
+    # min over w of the smallest eigenvalue of He G(j w)^-1, bounded above by any grid
+    rng = np.random.default_rng(77)
+    for _ in range(10):
+        n, m = int(rng.integers(1, 6)), int(rng.integers(1, 3))
+        W = rng.normal(size=(n, n))
+        A = -(W @ W.T / n + 0.05 * np.eye(n)) - 3.0 * (lambda X: X - X.T)(rng.normal(size=(n, n)))
+        B = rng.normal(size=(n, m))
+        V = rng.normal(size=(m, m))
+        D = V @ V.T * 0.2 + 0.01 * np.eye(m)
+        G = control.ss(A, B, B.T, D)
+
+        def lam(w, G=G):
+            gi = np.linalg.inv(response(G, np.array([w]))[0])
+            return float(np.linalg.eigvalsh(0.5 * (gi + gi.conj().T))[0])
+
+        grid = _refined_min(lam, np.concatenate([[0.0], np.logspace(-3, 3, 2001)]))
+        Di = np.linalg.inv(D)
+        grid = min(grid, float(np.linalg.eigvalsh(0.5 * (Di + Di.T))[0]))
+        r = passivity_indices(G)
+        assert r.is_passive is True
+        assert r.output_feedback <= grid * (1.0 + 1e-12)
+        assert r.output_feedback == pytest.approx(grid, rel=1e-6)
+
+
+def test_the_batch_path_solves_no_lmi_when_the_frequency_domain_decides(monkeypatch):
+    # passivity_indices(_nu=False), the sweeps' path: the verdict and rho of a port whose
+    # frequency domain decides them without any KYP LMI (no cvxpy, no direct Clarabel)
+    import cvxpy as cp
+
+    from nanoctl.analysis import passivity as pa
+
+    def no_lmi(*args, **kwargs):
+        raise AssertionError("an LMI was solved")
+
+    monkeypatch.setattr(cp.Problem, "solve", no_lmi)
+    monkeypatch.setattr(pa, "solve_rho_eliminated", no_lmi)
+    r = passivity_indices(cantilever("velocity"), _nu=False)
+    assert r.is_passive is True
+    assert B_CANTILEVER * (1 - 1e-6) <= r.output_feedback <= B_CANTILEVER * (1 + 1e-12)
+    assert np.isnan(r.input_feedforward) and r.certificate is None
