@@ -152,14 +152,25 @@ def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, floa
 
 
 def _check_stable(R: Realization, what: str) -> None:
-    """Raise NotStableError unless every pole is proved inside the stability region
-    (:func:`nanoctl.analysis._stability.pole_stability`: outside, or within its rounding
-    error of the boundary, is refused with the poles that decided it)."""
+    """Raise NotStableError unless the system is stable.
+
+    Proved by :func:`nanoctl.analysis._stability.pole_stability` where its rounding bounds
+    decide (a proved instability is refused with the poles that decide it). Where they
+    cannot (stiff, strongly non-normal state matrices, e.g. closed loops with poles over
+    ten decades, whose first-order bounds exceed the poles themselves), the computed poles
+    decide with a relative margin of 1e-13, and a pole that fails it is refused with the
+    verdict's reason."""
     if R.n == 0:
         return
     v = pole_stability(R.A, R.dt is not None)
-    if v.stable is not True:
-        raise NotStableError(f"{what} needs a stable system; {v.reason}")
+    if v.stable is True:
+        return
+    if v.stable is None:
+        lam = v.poles
+        margin = (1.0 - np.abs(lam)) if R.dt is not None else -lam.real
+        if np.all(margin > 1e-13 * np.maximum(1.0, np.abs(lam))):
+            return
+    raise NotStableError(f"{what} needs a stable system; {v.reason}")
 
 
 @with_single_threaded_blas
