@@ -15,6 +15,7 @@ exp(j theta) <-> j tan(theta / 2)).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -139,6 +140,34 @@ def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
     return (best, best_w) if np.isfinite(best) else (value, w)
 
 
+def _polish_band(R: Realization, lo: float, hi: float) -> tuple[float, float]:
+    """The exact maximum of the largest singular value over [lo, hi] rad/s: an exact scan of
+    20 points per decade (a band may span many decades: the bounded search alone would stop
+    at a local maximum), then the compiled bounded search between the best point's
+    neighbours."""
+    Rr, _t, w0, su, sy = normalize_matrices(R, io="scalar")
+    gain = float(sy[0] / su[0]) if su.size and sy.size else 1.0
+    if R.dt is not None:
+        hi = min(hi, np.pi / R.dt)
+    lo = max(lo, hi * 1e-15)
+    if not hi > lo:
+        return -np.inf, hi
+    kind = _scalar.NEG_ABS if (Rr.m == 1 and Rr.p == 1) else _scalar.NEG_SIGMA
+    sys = _scalar.siso(Rr.A, Rr.B, Rr.C, Rr.D, w0, R.dt)
+    k = max(int(np.ceil(20 * np.log10(hi / lo))), 2)
+    ws = np.geomspace(lo, hi, k + 1)
+    with np.errstate(all="ignore"):
+        f = _scalar.values(kind, sys, ws)
+    if not np.any(np.isfinite(f)):
+        return -np.inf, hi
+    i = int(np.nanargmin(f))
+    a, b, c = ws[max(i - 1, 0)], ws[min(i + 1, k)], ws[i]
+    x, fx, _flag = _scalar.fminbound(kind, sys, c, a - c, b - c, 4e-16 * max(b, 1e-300), 500)
+    if np.isfinite(fx) and fx < f[i]:
+        return float(-fx * gain), float(c + x)
+    return float(-f[i] * gain), float(c)
+
+
 def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, float]:
     """L-infinity norm (sup of the largest singular value on the imaginary axis or the unit
     circle) of a realisation without poles there, and a peak frequency in rad/s.
@@ -148,7 +177,32 @@ def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, floa
     """
     view = continuous_view(R, io="scalar")
     value, w = _linf_continuous(view.R, rtol)
-    return _polish(R, value * view.gain, float(view.to_rad_s(w)))
+    w_rad_s = float(view.to_rad_s(w))
+    best, w_best = _polish(R, value * view.gain, w_rad_s)
+    # the view (Schur form, bilinear image) carries rounding errors of its own; where its
+    # peak value disagrees with the exact one, its peak *location* is not to be trusted on
+    # a flat maximum either (measured: a chain sampled at 4.6e-12 s, |G| within 1e-6 from
+    # 150 to 240 rad/s, the view's peak at 235 rad/s 8e-6 below the true one at 163): the
+    # exact search then covers every band where the view is within 100 times that
+    # disagreement of its peak
+    disc = abs(value * view.gain - best) / max(best, 1e-300)
+    if disc > 1e-9 and np.isfinite(w) and view.R.n:
+        lo_level = value * (1.0 - min(max(100.0 * disc, 1e-6), 0.5))
+        A, B, C, D = view.R.A, view.R.B, view.R.C, view.R.D
+        xs = level_crossings(A, B, -C.T @ C, -C.T @ D, lo_level**2 * np.eye(B.shape[1]) - D.T @ D)
+        xs = np.unique(np.abs(xs))
+        # every band between crossings is scanned (a few; a band's own midpoint says little
+        # when it spans decades), the one beyond the last crossing up to Nyquist too
+        top = np.inf if R.dt is None else float(view.from_rad_s(np.pi / R.dt * (1 - 1e-12)))
+        edges = np.concatenate([[0.0], xs, [top]])
+        for a, b in itertools.pairwise(edges):
+            if not np.isfinite(b) or b <= a:
+                continue
+            lo_p, hi_p = (float(x) for x in view.to_rad_s(np.array([a, b])))
+            v, wv = _polish_band(R, lo_p, hi_p)
+            if v > best:
+                best, w_best = v, wv
+    return best, w_best
 
 
 def _check_stable(R: Realization, what: str) -> None:
