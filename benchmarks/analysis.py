@@ -10,17 +10,33 @@ dependencies of nanoctl): cvxopt for python-control's passivity functions and sl
 its H-infinity norm (``linfnorm``, SLICOT AB13DD) and MIMO disk margins; each section says
 so and skips that tool when the package is missing. BLAS threads are pinned to 1 (both tools
 alike; the machine is shared).
+
+Section "generated systems" (``--sections generated``; ``--quick`` for a small run,
+``--failures-json PATH`` to save every disagreement): the generators and independent
+references of the property tests (``tests/analysis/_reference.py``, no nanoctl code) on
+several hundred systems, each also under a diagonal (1e-9..1e9) and an orthogonal change of
+state coordinates; per function the number of systems, those off beyond 1e-6 relative (plus
+what the float64 rounding of the data implies, see ``tests/analysis/_propcheck.py``), and the
+median time of nanoctl and python-control on the same systems (``hinf_norm`` vs
+``control.linfnorm``, SLICOT AB13DD through slycot; ``margins`` vs
+``control.stability_margins``, continuous loops).
+
+    .venv/bin/python benchmarks/analysis.py --sections generated --quick
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import os
 import statistics
+import sys
 import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -425,11 +441,207 @@ def bench_sampled() -> None:
     )
 
 
-if __name__ == "__main__":
+# -- generated systems ----------------------------------------------------------------------
+
+_GENERATED = ("hinf_norm", "h2_norm", "margins", "disk_margin", "passivity_indices")
+
+
+def _pc_time(f: Callable[[], object], n: int = 3) -> tuple[object, float]:
+    """Result and median wall time (ms) of n calls, or the exception and nan."""
+    ts, out = [], None
+    for _ in range(n):
+        t = time.perf_counter()
+        try:
+            out = f()
+        except Exception as e:  # reported in the table, never hidden
+            return e, math.nan
+        ts.append(time.perf_counter() - t)
+    return out, 1e3 * statistics.median(ts)
+
+
+def bench_generated(size: str = "full", failures_json: str | None = None) -> dict:
+    """The property-test checks on generated systems (see the module docstring).
+
+    Parameters
+    ----------
+    size : str
+        ``"full"``: the seeds of the slow test run (several hundred systems per function);
+        ``"default"``: those of the default test run; ``"quick"``: a quarter of those.
+    failures_json : str, optional
+        Path of a JSON file for the summary, every failure record and the timings.
+
+    Returns
+    -------
+    dict
+        ``summary`` (per function and family: systems, those off), ``failures`` (records),
+        ``speed`` (per-system (nanoctl, python-control) ms pairs).
+    """
+    sys.path.insert(0, str(Path(__file__).parents[1]))
+    from tests.analysis import _propcheck as P
+    from tests.analysis import _reference as R
+
+    try:
+        import slycot  # noqa: F401
+
+        have_slycot = True
+    except ImportError:
+        have_slycot = False
+    print(f"\n## Generated systems ({size} run): nanoctl against independent references\n")
+    print(
+        "References: 40-digit mpmath polish of dense float64 grids, refined Lyapunov "
+        "solutions, exact values (1/b0, b0, 1/sqrt(2 m1 b0) for port-damped SI chains; nu = d "
+        f"for positive-real sums plus d). Tolerance: {R.RTOL:g} relative plus "
+        f"{R.FLOOR:g} n eps times the float64 uncertainty of the data at that point. Each system "
+        "is checked as generated and under diagonal and orthogonal state transformations "
+        "(SI families: diagonal only).\n"
+    )
+    records: list[dict] = []
+    summary: dict[str, dict] = {}
+    times: dict[str, list[tuple[float, float]]] = {"hinf_norm": [], "margins": []}
+    pc_off: dict[str, list[str]] = {"hinf_norm": [], "margins": []}
+    print("| function | family | systems | off beyond tolerance | ms nanoctl (median) |")
+    print("|---|---|---:|---:|---:|")
+    for fn in _GENERATED:
+        suite = P.SUITES[fn]
+        summary[fn] = {}
+        for fam, (n_default, n_slow) in suite.families.items():
+            n_sys = {"quick": max(2, n_default // 4), "default": n_default}.get(size, n_slow)
+            off: list[str] = []
+            ms: list[float] = []
+            for seed in range(n_sys):
+                bad = []
+                for tr in P.transforms_for(fam):
+                    out = P.run(fn, fam, seed, tr)
+                    ms.append(1e3 * out.seconds)
+                    if out.failures:
+                        bad.append(out.failures[0])
+                        records += P.as_records(out.failures, fam, seed, tr)
+                if bad:
+                    off.append(f"{fam}-{seed}: {bad[0]}")
+                if fn in times and fam in (
+                    "c_siso",
+                    "c_mimo",
+                    "d_siso",
+                    "d_mimo",
+                    "c_loop",
+                    "c_loop_int",
+                ):
+                    _compare_pc(fn, R, P, fam, seed, have_slycot, times, pc_off)
+            summary[fn][fam] = {"systems": n_sys, "off": off}
+            med = statistics.median(ms[1:] or ms) if ms else math.nan
+            print(f"| {fn} | {fam} | {n_sys} | {len(off)} | {med:.2f} |")
+    print()
+    for fn, fams in summary.items():
+        for fam, d in fams.items():
+            for line in d["off"][:12]:
+                print(f"- {fn} {line[:260]}")
+            if len(d["off"]) > 12:
+                print(f"- {fn} {fam}: ... {len(d['off']) - 12} more")
+    print("\n### Speed against python-control on the same systems (median over systems)\n")
+    print(
+        "| function | python-control | systems | ms nanoctl | ms python-control | ratio | "
+        "python-control off beyond tolerance |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|")
+    names = {"hinf_norm": "linfnorm (SLICOT AB13DD)", "margins": "stability_margins"}
+    for fn, pairs in times.items():
+        ok = [(a, b) for a, b in pairs if math.isfinite(a) and math.isfinite(b)]
+        if not ok:
+            print(f"| {fn} | {names[fn]} | 0 | | | | |")
+            continue
+        ta = statistics.median(a for a, _ in ok)
+        tb = statistics.median(b for _, b in ok)
+        print(
+            f"| {fn} | {names[fn]} | {len(ok)} | {ta:.3f} | {tb:.3f} | {ta / tb:.2f} | "
+            f"{len(pc_off[fn])} |"
+        )
+    for fn, lines in pc_off.items():
+        for line in lines[:8]:
+            print(f"- python-control {fn}: {line[:200]}")
+    result = {"summary": summary, "failures": records, "speed": {k: v for k, v in times.items()}}
+    if failures_json:
+        Path(failures_json).write_text(json.dumps(result, indent=1, default=str))
+        print(f"\n(failures written to {failures_json})")
+    return result
+
+
+def _compare_pc(
+    fn: str,
+    R: ModuleType,
+    P: ModuleType,
+    fam: str,
+    seed: int,
+    have_slycot: bool,
+    times: dict[str, list[tuple[float, float]]],
+    pc_off: dict[str, list[str]],
+) -> None:
+    """Time nanoctl and python-control on the original system of ``fam``/``seed`` (appended
+    to ``times[fn]``), and record python-control's disagreements with the same reference
+    (in ``pc_off[fn]``). ``R``, ``P``: the reference and check modules of the tests."""
+    s = R.generate(fam, seed)
+    G = P.lti(s)
+    if fn == "hinf_norm":
+        if not have_slycot:
+            return
+        _ours, ta = _pc_time(lambda: na.hinf_norm(G))
+        pc, tb = _pc_time(lambda: control.linfnorm(G))
+        times[fn].append((ta, tb))
+        if isinstance(pc, tuple):
+            e = R.hinf_reference(s)
+            tol = R.tolerance(e.value, e.unc_c, s.n)
+            if abs(float(pc[0]) - e.value) > tol:
+                pc_off[fn].append(f"{s.name}: {float(pc[0]):.10g} vs reference {e.value:.10g}")
+    elif fn == "margins" and s.dt is None:
+        _ours, ta = _pc_time(lambda: na.margins(G))
+        pc, tb = _pc_time(lambda: control.stability_margins(G))
+        times[fn].append((ta, tb))
+        if isinstance(pc, tuple):
+            lr = R.loop_reference(s)
+            sm = float(pc[2])
+            tol = R.tolerance(lr.stability_margin.value, lr.stability_margin.unc_c, s.n)
+            if abs(sm - lr.stability_margin.value) > tol:
+                pc_off[fn].append(
+                    f"{s.name}: SM {sm:.10g} vs reference {lr.stability_margin.value:.10g}"
+                )
+
+
+_SECTIONS = {
+    "margins": bench_margins,
+    "disk": bench_disk,
+    "norms": bench_norms,
+    "poles": bench_poles,
+    "passivity": bench_passivity,
+    "sampled": bench_sampled,
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the sections (all by default)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--sections",
+        default=",".join([*_SECTIONS, "generated"]),
+        help="comma-separated: " + ", ".join([*_SECTIONS, "generated"]),
+    )
+    ap.add_argument("--quick", action="store_true", help="a small generated-systems run")
+    ap.add_argument(
+        "--size",
+        choices=("quick", "default", "full"),
+        default="full",
+        help="generated systems: quick, the default test seeds, or the slow-run seeds",
+    )
+    ap.add_argument("--failures-json", help="write the generated-systems failures (JSON)")
+    args = ap.parse_args(argv)
     print(f"# nanoctl.analysis benchmark (python-control {control.__version__})")
-    bench_margins()
-    bench_disk()
-    bench_norms()
-    bench_poles()
-    bench_passivity()
-    bench_sampled()
+    for name in args.sections.split(","):
+        name = name.strip()
+        if name == "generated":
+            bench_generated("quick" if args.quick else args.size, args.failures_json)
+        elif name in _SECTIONS:
+            _SECTIONS[name]()
+        else:
+            ap.error(f"unknown section {name!r}")
+
+
+if __name__ == "__main__":
+    main()
