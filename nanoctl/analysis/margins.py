@@ -311,10 +311,11 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
     the signs of |L| - 1 and Im L are compared between neighbours, and a change with no
     crossing found between them is located by bracketing. The scan's density follows the
     poles' and zeros' bandwidths (:func:`_bandwidth_probes`), on a log grid of
-    :data:`PROBES_PER_DECADE` per decade from four decades below the slowest pole or zero to
-    four above the fastest (ten below with a pole at zero: |L| grows without bound there and
-    a gain crossover may lie far below the other poles; measured: 3e-5 times the slowest
-    nonzero pole of an AFM-EVM loop in free space)."""
+    :data:`PROBES_PER_DECADE` per decade from two decades below the slowest pole or zero to
+    two above the fastest, and one per decade out to four decades beyond (ten below with a
+    pole at zero: |L| grows without bound there and a gain crossover may lie far below the
+    other poles; measured: 3e-5 times the slowest nonzero pole of an AFM-EVM loop in free
+    space)."""
     lam = _memo.eigvals(view.R.A) if view.R.n else np.zeros(0, dtype=complex)
     roots = np.concatenate([lam, _view_zeros(view)])
     roots = roots[np.isfinite(roots)]
@@ -323,10 +324,16 @@ def _probe_frequencies(view: ContinuousView) -> np.ndarray:
     nz = mods[mods > 1e-8 * max(1.0, big)]
     lo = float(nz.min()) if nz.size else 1.0
     hi = float(nz.max()) if nz.size else 1.0
-    lo *= 1e-10 if _has_pole_at_zero(view) else 1e-4
-    hi *= 1e4
+    # dense between two decades beyond the roots, one per decade out to the far ends
+    lo_far, hi_far = lo * (1e-10 if _has_pole_at_zero(view) else 1e-4), hi * 1e4
+    lo, hi = lo * 1e-2, hi * 1e2
     k = max(int(np.ceil(np.log10(hi / lo) * PROBES_PER_DECADE)), 1)
-    parts = [np.logspace(np.log10(lo), np.log10(hi), k + 1)]
+    k_far = max(int(np.ceil(np.log10(lo / lo_far))), 1)
+    parts = [
+        np.logspace(np.log10(lo), np.log10(hi), k + 1),
+        np.logspace(np.log10(lo_far), np.log10(lo), k_far + 1),
+        np.logspace(np.log10(hi), np.log10(hi_far), 3),
+    ]
     parts.append(_bandwidth_probes(roots[mods > 1e-8 * max(1.0, big)]))
     w = np.concatenate(parts)
     w = w[np.isfinite(w) & (w > 0)]
