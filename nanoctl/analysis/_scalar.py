@@ -48,6 +48,7 @@ __all__ = [
     "response",
     "response_matrix",
     "responses",
+    "responses_scan",
     "siso",
     "value",
     "values",
@@ -356,6 +357,42 @@ def value(kind: int, sys: Siso, w: float) -> float:
     if kind == REAL:
         return v.real
     return -a
+
+
+@njit(cache=True, error_model="numpy")
+def responses_scan(sys: Siso, ws: np.ndarray, near: float) -> np.ndarray:
+    """L (entry (0, 0)) at each frequency of ``ws`` (rad/s) for a sign scan: one plain LU
+    solve per point, refined (:func:`at`) only where |log |L|| or |Im L| / |L| is below
+    ``near``, i.e. where the sign of a crossing function could be rounding's (half the
+    cost of refining every point)."""
+    A, B, C, D, w0, dt = sys
+    n = A.shape[0]
+    out = np.empty(ws.size, dtype=np.complex128)
+    M = np.empty((n, n), dtype=np.complex128)
+    b = np.ascontiguousarray(B[:, 0]).astype(np.complex128)
+    for k in range(ws.size):
+        w = ws[k]
+        if np.isinf(w) or n == 0:
+            out[k] = complex(D[0, 0])
+            continue
+        z = np.exp(1j * w * dt) if dt > 0.0 else 1j * w / w0
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = -A[i, j]
+            M[i, i] += z
+        piv, ok = _lu(M)
+        if not ok:
+            out[k] = complex(np.inf, 0.0)
+            continue
+        x = _lu_solve(M, piv, b)
+        v = complex(D[0, 0])
+        for i in range(n):
+            v += C[0, i] * x[i]
+        a = abs(v)
+        if not (np.isfinite(a) and a > 0.0) or abs(np.log(a)) < near or abs(v.imag) < near * a:
+            v = at(sys, w)
+        out[k] = v
+    return out
 
 
 @njit(cache=True, error_model="numpy")

@@ -206,6 +206,11 @@ class _Reference:
         """L at each physical frequency of ``ws`` (rad/s), complex."""
         return _scalar.responses(self._sys, np.ascontiguousarray(ws, dtype=float))
 
+    def scan(self, ws: np.ndarray) -> np.ndarray:
+        """L at each frequency of ``ws`` for the sign scan (plain solves, refined within 1e-2
+        of a crossing; see :func:`nanoctl.analysis._scalar.responses_scan`)."""
+        return _scalar.responses_scan(self._sys, np.ascontiguousarray(ws, dtype=float), 1e-2)
+
     def values(self, kind: int, ws: np.ndarray) -> np.ndarray:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at each w."""
         return _scalar.values(kind, self._sys, np.ascontiguousarray(ws, dtype=float))
@@ -468,7 +473,7 @@ def _margins_siso(
     gcs: list[GainCrossover] = []
     probes = _probe_frequencies(view) if (gain or phase) else np.zeros(0)
     with np.errstate(all="ignore"):
-        lp = ref.responses(probes)
+        lp = ref.scan(probes)
     for w in _crossings(view, ref, "gain", probes, lp) if gain else ():
         ph = float(np.degrees(np.angle(ref(w))))
         pm = _wrap180(180.0 + ph)
