@@ -230,23 +230,37 @@ def test_reproducer_2_scaled_loop() -> None:
     _assert_ok(P.check_disk(s, "orig"))
 
 
-def _l3() -> tuple[control.TransferFunction, R.System]:
-    num = [-0.006156350726171697, 0.012312296096072962, -0.006155945372013644]
-    den = [1.0, -2.999923212466678, 2.999847319154197, -0.9999241066200455]
-    dt = 0.009107641447732432
-    L3 = control.tf(num, den, dt)
-    S = control.ss(L3)  # what nanoctl analyses (python-control's realisation)
-    A, B, C, D = (np.array(X, dtype=float) for X in (S.A, S.B, S.C, S.D))
-    return L3, R.System("reproducer-L3-ss", "reproducer", 3, A, B, C, D, dt)
+_L3_NUM = [-0.006156350726171697, 0.012312296096072962, -0.006155945372013644]
+_L3_DEN = [1.0, -2.999923212466678, 2.999847319154197, -0.9999241066200455]
+_L3_DT = 0.009107641447732432
+# python-control's realisation of the transfer function when slycot is installed (TD04AD),
+# the one the issue's numbers are exact for: kept as data, since without slycot
+# python-control realises the same coefficients differently, and at poles 2e-7 inside the
+# unit circle one rounding of a coefficient moves the crossings by ~5e-6
+_L3_SS = (
+    [
+        [2.999923212466677, 2.999847319154196, 0.999924106620047],
+        [-1.0000000000000004, 6.303205841633105e-16, -2.225122654548769e-16],
+        [0.0, -0.999999999999999, 3.3306690738754696e-16],
+    ],
+    [[1.0], [0.0], [0.0]],
+    [[-0.006156350726171695, -0.012312296096072952, -0.006155945372013654]],
+    [[0.0]],
+)
+
+
+def _l3() -> tuple[control.StateSpace, R.System]:
+    A, B, C, D = (np.array(X, dtype=float) for X in _L3_SS)
+    L3 = control.ss(A, B, C, D, _L3_DT)
+    return L3, R.System("reproducer-L3-ss", "reproducer", 3, A, B, C, D, _L3_DT)
 
 
 def test_reproducer_3_sampled_loop() -> None:
     """L3, sampled third-order loop: gain crossovers at 0.0161735739 rad/s (PM 92.69 deg) and
     0.6915290 rad/s, -180 degree crossings at w = 0 (|L| = 0.0313) and at 0.103822921 rad/s
-    (L = -14361.5), closed loop unstable. The values are those of python-control's
-    realisation of the transfer function (what nanoctl analyses, 40 digits); the transfer
-    function's own coefficients give 0.0161734951 rad/s and |L| = 14298.2 (one rounding of
-    a coefficient moves |L| at 0.1038 rad/s by ~0.2 %: the tolerances include it)."""
+    (L = -14361.5), closed loop unstable. The values are those of the realisation in _L3_SS
+    (40 digits); the transfer function's own coefficients give 0.0161734951 rad/s and
+    |L| = 14298.2, checked on whatever realisation python-control makes of them below."""
     L3, s = _l3()
     lr = R.loop_reference(s)
     assert [g.frequency for g in lr.gain_crossovers] == pytest.approx(
@@ -261,6 +275,13 @@ def test_reproducer_3_sampled_loop() -> None:
     assert len(m.gain_crossovers) == 2
     assert len(m.phase_crossovers) == 2
     _assert_ok(P.check_margins(s, "orig"))
+    # the transfer function as given, realised by this python-control (with or without
+    # slycot): every crossing against its own reference
+    S = control.ss(control.tf(_L3_NUM, _L3_DEN, _L3_DT))
+    A, B, C, D = (np.array(X, dtype=float) for X in (S.A, S.B, S.C, S.D))
+    _assert_ok(
+        P.check_margins(R.System("reproducer-L3-tf", "reproducer", 3, A, B, C, D, _L3_DT), "orig")
+    )
 
 
 def test_reproducer_4_free_two_mass_passive() -> None:
