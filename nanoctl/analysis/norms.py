@@ -115,57 +115,67 @@ def _linf_continuous(R: Realization, rtol: float) -> tuple[float, float]:
     return value, abs(w)
 
 
-def _polish(R: Realization, value: float, w: float) -> tuple[float, float]:
-    """Re-evaluate the peak on the original realisation scaled by powers of two only (exact),
-    with a local maximisation in a +/-1e-6 relative bracket: the Schur/bilinear view that
-    located the peak may carry rounding errors of ~1e-9 for ill-conditioned realisations
-    (discrete transfer functions with clustered poles)."""
+@dataclass(frozen=True)
+class _Exact:
+    """The original realisation scaled by powers of two only (exact) for the compiled exact
+    response (:mod:`nanoctl.analysis._scalar`): SISO |G|, MIMO the largest singular value,
+    times ``gain`` = sy / su in original units."""
+
+    kind: int
+    sys: _scalar.Siso
+    gain: float
+    n: int
+    wmax: float
+
+
+def _exact(R: Realization) -> _Exact:
     Rr, _t, w0, su, sy = normalize_matrices(R, io="scalar")
     gain = float(sy[0] / su[0]) if su.size and sy.size else 1.0
-    wmax = np.pi / R.dt if R.dt is not None else np.inf
-    if Rr.n == 0 or not np.isfinite(w) or w >= wmax:
-        return value, w
-
-    lo, hi = max(w * (1 - 1e-6), 0.0), min(w * (1 + 1e-6), wmax)
-    # the compiled bounded search (scipy's algorithm, see analysis._scalar) on the exact
-    # response: SISO |G|, MIMO the largest singular value
     kind = _scalar.NEG_ABS if (Rr.m == 1 and Rr.p == 1) else _scalar.NEG_SIGMA
     sys = _scalar.siso(Rr.A, Rr.B, Rr.C, Rr.D, w0, R.dt)
-    best_w, best = w, -_scalar.value(kind, sys, w) * gain
+    return _Exact(kind, sys, gain, Rr.n, np.pi / R.dt if R.dt is not None else np.inf)
+
+
+def _polish(ex: _Exact, value: float, w: float) -> tuple[float, float]:
+    """Re-evaluate the peak on the exact response, with a local maximisation in a +/-1e-6
+    relative bracket: the Schur/bilinear view that located the peak may carry rounding
+    errors of ~1e-9 for ill-conditioned realisations (discrete transfer functions with
+    clustered poles)."""
+    if ex.n == 0 or not np.isfinite(w) or w >= ex.wmax:
+        return value, w
+    lo, hi = max(w * (1 - 1e-6), 0.0), min(w * (1 + 1e-6), ex.wmax)
+    # the compiled bounded search (scipy's algorithm, see analysis._scalar)
+    best_w, best = w, -_scalar.value(ex.kind, ex.sys, w) * ex.gain
     if hi > lo:
-        x, fx, _flag = _scalar.fminbound(kind, sys, w, lo - w, hi - w, 4e-16 * max(w, 1e-300), 500)
-        if -fx * gain > best:
-            best_w, best = float(w + x), float(-fx * gain)
+        x, fx, _flag = _scalar.fminbound(
+            ex.kind, ex.sys, w, lo - w, hi - w, 4e-16 * max(w, 1e-300), 500
+        )
+        if -fx * ex.gain > best:
+            best_w, best = float(w + x), float(-fx * ex.gain)
     # an exactly singular (z I - A): keep the view's value
     return (best, best_w) if np.isfinite(best) else (value, w)
 
 
-def _polish_band(R: Realization, lo: float, hi: float) -> tuple[float, float]:
-    """The exact maximum of the largest singular value over [lo, hi] rad/s: an exact scan of
-    20 points per decade (a band may span many decades: the bounded search alone would stop
-    at a local maximum), then the compiled bounded search between the best point's
-    neighbours."""
-    Rr, _t, w0, su, sy = normalize_matrices(R, io="scalar")
-    gain = float(sy[0] / su[0]) if su.size and sy.size else 1.0
-    if R.dt is not None:
-        hi = min(hi, np.pi / R.dt)
+def _polish_band(ex: _Exact, lo: float, hi: float) -> tuple[float, float]:
+    """The exact maximum over [lo, hi] rad/s: an exact scan of 20 points per decade (a band
+    may span many decades: the bounded search alone would stop at a local maximum), then
+    the compiled bounded search between the best point's neighbours."""
+    hi = min(hi, ex.wmax)
     lo = max(lo, hi * 1e-15)
     if not hi > lo:
         return -np.inf, hi
-    kind = _scalar.NEG_ABS if (Rr.m == 1 and Rr.p == 1) else _scalar.NEG_SIGMA
-    sys = _scalar.siso(Rr.A, Rr.B, Rr.C, Rr.D, w0, R.dt)
     k = max(int(np.ceil(20 * np.log10(hi / lo))), 2)
     ws = np.geomspace(lo, hi, k + 1)
     with np.errstate(all="ignore"):
-        f = _scalar.values(kind, sys, ws)
+        f = _scalar.values(ex.kind, ex.sys, ws)
     if not np.any(np.isfinite(f)):
         return -np.inf, hi
     i = int(np.nanargmin(f))
     a, b, c = ws[max(i - 1, 0)], ws[min(i + 1, k)], ws[i]
-    x, fx, _flag = _scalar.fminbound(kind, sys, c, a - c, b - c, 4e-16 * max(b, 1e-300), 500)
+    x, fx, _flag = _scalar.fminbound(ex.kind, ex.sys, c, a - c, b - c, 4e-16 * max(b, 1e-300), 500)
     if np.isfinite(fx) and fx < f[i]:
-        return float(-fx * gain), float(c + x)
-    return float(-f[i] * gain), float(c)
+        return float(-fx * ex.gain), float(c + x)
+    return float(-f[i] * ex.gain), float(c)
 
 
 def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, float]:
@@ -177,8 +187,8 @@ def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, floa
     """
     view = continuous_view(R, io="scalar")
     value, w = _linf_continuous(view.R, rtol)
-    w_rad_s = float(view.to_rad_s(w))
-    best, w_best = _polish(R, value * view.gain, w_rad_s)
+    ex = _exact(R)
+    best, w_best = _polish(ex, value * view.gain, float(view.to_rad_s(w)))
     # the view (Schur form, bilinear image) carries rounding errors of its own; where its
     # peak value disagrees with the exact one, its peak *location* is not to be trusted on
     # a flat maximum either (measured: a chain sampled at 4.6e-12 s, |G| within 1e-6 from
@@ -199,7 +209,7 @@ def linf_norm_matrices(R: Realization, rtol: float = 1e-10) -> tuple[float, floa
             if not np.isfinite(b) or b <= a:
                 continue
             lo_p, hi_p = (float(x) for x in view.to_rad_s(np.array([a, b])))
-            v, wv = _polish_band(R, lo_p, hi_p)
+            v, wv = _polish_band(ex, lo_p, hi_p)
             if v > best:
                 best, w_best = v, wv
     return best, w_best
@@ -269,9 +279,9 @@ Lyapunov operator."""
 
 def _gramian(
     A: np.ndarray, B: np.ndarray, stein: tuple[np.ndarray, np.ndarray] | None = None
-) -> tuple[np.ndarray, float] | None:
-    """W with A W + W A' + B B' = 0 (A Hurwitz) in extended precision (numpy.longdouble),
-    and the relative residual; None if the solution is not symmetric positive semidefinite
+) -> np.ndarray | None:
+    """W with A W + W A' + B B' = 0 (A Hurwitz) in extended precision (numpy.longdouble);
+    None if the solution is not symmetric positive semidefinite
     or its residual exceeds :data:`LYAPUNOV_RTOL`.
 
     ``stein = (Ad, Bd)``: A, B are the bilinear image of the discrete (Ad, Bd), and W solves
@@ -325,7 +335,7 @@ def _gramian(
     if res > LYAPUNOV_RTOL or lmin < -LYAPUNOV_RTOL * max(float(np.linalg.norm(Wf)), 1e-300):
         return None
     tl = t.astype(L)
-    return tl[:, None] * W * tl[None, :], res
+    return tl[:, None] * W * tl[None, :]
 
 
 @with_single_threaded_blas
@@ -374,7 +384,7 @@ def h2_norm(G: object) -> float:
     sol = _gramian(A, B, (Rn.A, Rn.B) if discrete else None)
     if sol is not None:
         Cl = C.astype(L)
-        tr = float(np.trace(Cl @ sol[0] @ Cl.T))
+        tr = float(np.trace(Cl @ sol @ Cl.T))
     else:
         solo = _gramian(A.T, Bo, (Rn.A.T, Rn.C.T) if discrete else None)
         if solo is None:
@@ -385,7 +395,7 @@ def h2_norm(G: object) -> float:
                 "minimal one or a modal form)"
             )
         Btl = Bt.astype(L)
-        tr = float(np.trace(Btl.T @ solo[0] @ Btl))
+        tr = float(np.trace(Btl.T @ solo @ Btl))
     if R.dt is not None:
         tr += float(np.sum(D * D))
     if not np.isfinite(tr) or tr < 0.0:
