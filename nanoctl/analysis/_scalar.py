@@ -45,7 +45,6 @@ __all__ = [
     "fminbound",
     "local_max",
     "refine_root",
-    "response",
     "response_matrix",
     "responses",
     "responses_scan",
@@ -138,6 +137,20 @@ def _lu(M: np.ndarray) -> tuple[np.ndarray, bool]:  # pragma: no cover
                 for j in range(k + 1, n):
                     M[i, j] -= f * M[k, j]
     return piv, True
+
+
+@njit(cache=True, error_model="numpy")
+def _resolvent_lu(
+    A: np.ndarray, z0: float, e: complex, M: np.ndarray
+) -> tuple[np.ndarray, bool]:  # pragma: no cover
+    """M = z I - A at z = z0 + e (the diagonal as (z0 - a_ii) + e, exact for z0 = 1 next to
+    a_ii ~ 1), factorised in place by :func:`_lu`: (pivots, nonsingular)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = -A[i, j]
+        M[i, i] = (z0 - A[i, i]) + e
+    return _lu(M)
 
 
 @njit(cache=True, error_model="numpy")
@@ -269,11 +282,7 @@ def response_matrix(
                 G[k, j] = D[k, j]
         return G
     M = np.empty((n, n), dtype=np.complex128)
-    for i in range(n):
-        for j in range(n):
-            M[i, j] = -A[i, j]
-        M[i, i] = (z0 - A[i, i]) + e
-    piv, ok = _lu(M)
+    piv, ok = _resolvent_lu(A, z0, e, M)
     if not ok or not np.isfinite(z0 + e):
         G[:, :] = complex(np.inf, 0.0)
         return G
@@ -282,24 +291,6 @@ def response_matrix(
             A, M, piv, np.ascontiguousarray(B[:, j]), C, np.ascontiguousarray(D[:, j]), z0, e
         )
     return G
-
-
-@njit(cache=True, error_model="numpy")
-def response_shifted(
-    A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z0: float, e: complex
-) -> complex:
-    """c (z I - A)^-1 b + d at z = z0 + e for real A (n, n), b (n,), c (n,)
-    (:func:`response_matrix` of one input and one output); ``inf`` if singular."""
-    n = A.shape[0]
-    D = np.full((1, 1), d)
-    return response_matrix(A, b.reshape(n, 1), c.reshape(1, n), D, z0, e)[0, 0]
-
-
-@njit(cache=True, error_model="numpy")
-def response(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float, z: complex) -> complex:
-    """c (z I - A)^-1 b + d for real A (n, n), b (n,), c (n,) (:func:`response_shifted` at
-    z0 = 0); ``inf`` if singular."""
-    return response_shifted(A, b, c, d, 0.0, z)
 
 
 @njit(cache=True, error_model="numpy")
@@ -376,11 +367,7 @@ def responses_scan(sys: Siso, ws: np.ndarray, near: float) -> np.ndarray:
             out[k] = complex(D[0, 0])
             continue
         z = np.exp(1j * w * dt) if dt > 0.0 else 1j * w / w0
-        for i in range(n):
-            for j in range(n):
-                M[i, j] = -A[i, j]
-            M[i, i] += z
-        piv, ok = _lu(M)
+        piv, ok = _resolvent_lu(A, 0.0, z, M)
         if not ok:
             out[k] = complex(np.inf, 0.0)
             continue

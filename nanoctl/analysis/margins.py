@@ -211,10 +211,6 @@ class _Reference:
         of a crossing; see :func:`nanoctl.analysis._scalar.responses_scan`)."""
         return _scalar.responses_scan(self._sys, np.ascontiguousarray(ws, dtype=float), 1e-2)
 
-    def values(self, kind: int, ws: np.ndarray) -> np.ndarray:
-        """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at each w."""
-        return _scalar.values(kind, self._sys, np.ascontiguousarray(ws, dtype=float))
-
     def value(self, kind: int, w: float) -> float:
         """The frequency function ``kind`` of :mod:`nanoctl.analysis._scalar` at w."""
         return float(_scalar.value(kind, self._sys, w))
@@ -390,7 +386,7 @@ def _crossings(
         # them reveals a missed crossing; locate it by bracketing
         # (each crossing found gets probes just beside it, so that a second crossing in
         # the same interval shows as a sign change of its own)
-        fc = np.asarray(_dedupe(found), dtype=float)
+        fc = np.asarray(found, dtype=float)
         near = np.concatenate([fc * (1 - 1e-7), fc * (1 + 1e-7)])
         ws = np.concatenate([probes, near])
         lv = np.concatenate([probe_values, ref.responses(near)])
